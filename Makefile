@@ -1,0 +1,38 @@
+# The two commands of the README: `make train` and `make test`. Each creates (or reuses) a local
+# virtual environment in .venv, installs the package with its pinned dependencies, then runs.
+PYTHON ?= python3.11
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+PRESET ?= demo
+SEED   ?= 0
+OUT    ?= runs/$(PRESET)-seed$(SEED)
+
+.PHONY: venv train test test-slow bench calibrate clean-venv
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[dev]"
+	@rm -f $(VENV)/.installed-*; touch $(STAMP)
+
+venv: $(STAMP)
+
+train: $(STAMP)
+	$(PY) -m experiments.cc4_train --preset $(PRESET) --seed $(SEED) --out $(OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
+
+bench: $(STAMP)
+	$(PY) -m experiments.bench_env --out results/bench_env.json
+
+calibrate: $(STAMP)
+	$(PY) -m experiments.cc4_calibrate --policy sleep --episodes 200 --out results/calibrate_sleep.json
+	$(PY) -m experiments.cc4_calibrate --policy random --episodes 200 --out results/calibrate_random.json
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,404 @@
+"""The six FiniteStateRedAgents of CC4 (spec §5): sessions, knowledge, decisions and actions.
+
+Everything red does lives in this file. The model keeps what the rules need, not how CybORG
+stores it: a session table per agent (ids allocated as ``max live id + 1``, so stale ids can be
+reused), the FSM host states, known subnets, known source-session ids (never pruned) and a port
+memory per abstract session; no processes, PIDs or observation dictionaries.
+
+Knowledge arrays (``host_state``, ``pm_scan``, ``act_host``) use each agent's *local* host index
+(``constants.RED_LOCAL_SLOTS``): the hosts of its own subnets plus the foreign server_host_0s its
+servers link to -- the only hosts it can ever learn of. Sessions store global host slots.
+
+Mapping of the original's per-step loop (spec §3.2, §5.3) onto pure functions:
+
+* :func:`decide` -- action intake at the start of a step: every *active* agent without an action
+  in progress picks a host uniformly among its known non-F hosts, a verb from the host state's
+  probability row, a source session uniformly among its known ids (stale ones included) and, for
+  DiscoverRemoteSystems, a subnet uniformly among its known subnets; then all actions tick.
+* :func:`execute` -- the red part of the execution phase (after blue and green). An action whose
+  source-session id did not exist when the step's actions were filtered (its start) is *dropped*:
+  no effect, no observation, no FSM transition.
+* :func:`end_of_step` -- new sessions (exploit shells; foreign ones are re-assigned to the zone's
+  agent as abstract sessions), (de)activation, RedSessionCheck's renumbering to id 0, and the
+  knowledge update the agent performs when it next reads its observation: FSM transition of the
+  executed action, newly seen hosts (state U before the agent's first decision, K after) and the
+  session-loss check (U/UD/R/RD without a session -> KD).
+
+Documented choices where the original cannot be reproduced literally:
+
+* The knowledge update is applied at the end of the step in which the observation is produced,
+  and only for agents that are active then (an inactive agent's observation is never read).
+* A foreign exploit shell is created directly as the zone owner's abstract session (CybORG creates
+  it for the attacker and re-assigns it at the end of the same step; nothing observes the
+  intermediate state). Likewise phishing sessions go straight to the zone's red agent; at most
+  two phishing footholds per zone and step are created (more is counted as overflow).
+* PIDs are not modelled: a session is removable by blue's Remove iff its creation raised a
+  process event (SSHBruteForce always, SQLInjection with p = 0.95) and it is unprivileged. PID
+  reuse after a Restore (spec §12) is ignored.
+* RedSessionCheck's ``sessions_count == 0`` early exit never triggers after an agent's first
+  session (the count is never decremented to 0 by Remove/Restore) and is not modelled.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4.sampling import choose_uniform, choose_weighted, lowest_set_bit, pack_bits, first_set_index
+from acdzero_jax.envs.cc4.state import (
+    SESS_ALIVE, SESS_ROOT, CC4Config, HostState, RedState, Topology, pack_session,
+)
+
+_AGENTS = jnp.arange(C.N_RED)
+_HOST_SUBNET = jnp.asarray(C.HOST_SUBNET)
+_FSM_PROBS = jnp.asarray(C.FSM_ACTION_PROBS)
+_FSM_SUCCESS = jnp.asarray(C.FSM_SUCCESS).astype(jnp.int32)
+_RED_DURATION = jnp.asarray(C.RED_DURATION)
+_HOST_OWNER = jnp.asarray(C.HOST_RED_OWNER)
+_L2G = jnp.asarray(np.maximum(C.RED_LOCAL_SLOTS, 0))  # [R, L] (padding -> slot 0, never valid)
+_LOCAL_VALID = jnp.asarray(C.RED_LOCAL_VALID)
+_LOCAL_SUBNET = jnp.asarray(C.RED_LOCAL_SUBNET)
+_LOCAL_FOREIGN = jnp.asarray(C.RED_LOCAL_FOREIGN)
+_LOCAL_REVEALS = jnp.asarray(C.RED_LOCAL_REVEALS)
+_G2L = jnp.asarray(C.RED_G2L)
+_USER_SLOTS = jnp.asarray(C.USER_SLOTS)
+_USER_OWNER = jnp.asarray(C.HOST_RED_OWNER[C.USER_SLOTS])
+_USER_OWNER_WORDS = np.stack([  # [R, 3]: packed bool[80] "user slot in the agent's zone"
+    np.packbits((C.HOST_RED_OWNER[C.USER_SLOTS] == r).astype(np.uint8)[:96].tolist() + [0] * 16,
+                bitorder="little").view(np.uint32)[:3] for r in range(C.N_RED)])
+_BLOCK_SUBNET_ONEHOT = jnp.asarray(
+    (C.RED_LOCAL_BLOCK_SUBNET[:, :, None] == np.arange(C.N_SUBNETS)[None, None, :]))  # [R, 3, 9]
+
+N_RED_UNIFORMS = 10  # uniforms per agent per step used by decide + execute + end_of_step
+MAX_PHISH_PER_ZONE = 2
+MAX_NEW_MEMORIES = 2  # port memories handed out per agent and step
+
+
+@struct.dataclass
+class RedExecution:
+    """What red did this step (inputs to end_of_step and to the reward/info)."""
+
+    executed: jnp.ndarray  # bool[R]: an action reached its execution tick
+    dropped: jnp.ndarray  # bool[R]: ... but its source session was gone (no effect)
+    verb: jnp.ndarray  # int32[R]
+    local: jnp.ndarray  # int32[R]: target, local index
+    host: jnp.ndarray  # int32[R]: target, global slot
+    subnet: jnp.ndarray  # int32[R]
+    success: jnp.ndarray  # bool[R]
+    new_shell: jnp.ndarray  # bool[R]: exploit created a shell on ``host``
+    shell_detected: jnp.ndarray  # bool[R]: ... whose creation raised a process event
+    reveal: jnp.ndarray  # bool[R]: successful PE that reveals linked server_host_0s
+    impact_executed: jnp.ndarray  # bool[R]: Impact reached execution (scored, even if dropped)
+    impact_success: jnp.ndarray  # bool[R]
+
+
+# ---------------------------------------------------------------------------------------------
+# Presence summaries (derived from the session table)
+# ---------------------------------------------------------------------------------------------
+def any_red_on_host(red: RedState) -> jnp.ndarray:
+    """bool[H]: some red agent has a live session on the host."""
+    return jnp.zeros(C.N_HOSTS, bool).at[red.sess_host].max(red.sess_alive)
+
+
+def red_host_summary(red: RedState):
+    """(user, root) bool[H]: hosts with an unprivileged / a privileged live red session."""
+    user = jnp.zeros(C.N_HOSTS, bool).at[red.sess_host].max(red.sess_alive & ~red.sess_root)
+    root = jnp.zeros(C.N_HOSTS, bool).at[red.sess_host].max(red.sess_alive & red.sess_root)
+    return user, root
+
+
+def local_presence(red: RedState) -> jnp.ndarray:
+    """bool[R, L]: each agent holds a live session on each of its reachable hosts."""
+    local = jnp.take_along_axis(_G2L, red.sess_host, axis=1)  # [R, S]
+    idx = jnp.where(red.sess_alive & (local >= 0), local, C.RED_LOCAL)
+    rows = jnp.broadcast_to(_AGENTS[:, None], idx.shape)
+    return jnp.zeros((C.N_RED, C.RED_LOCAL), bool).at[rows, idx].set(True, mode="drop")
+
+
+# ---------------------------------------------------------------------------------------------
+# Session table helpers
+# ---------------------------------------------------------------------------------------------
+def allocate(red: RedState, agent, host, mask, abstract, detected, t, cfg: CC4Config):
+    """Create sessions for requests ``m`` with ``mask[m]`` (in request order), ids ``max + 1``.
+
+    All arguments are arrays of shape ``[M]`` (``host``: global slot). Abstract sessions also get
+    a free port-memory slot (at most ``MAX_NEW_MEMORIES`` per agent and step). Returns
+    ``(red, overflow_count)``.
+    """
+    S, P = cfg.max_sessions, cfg.max_port_memories
+    max_id = jnp.max(jnp.where(red.sess_alive, jnp.arange(S), -1), axis=1)  # [R]
+    same = agent[:, None] == agent[None, :]
+    earlier = jnp.arange(agent.shape[0])[None, :] < jnp.arange(agent.shape[0])[:, None]  # [m, m']: m' < m
+    rank = (same & earlier & mask[None, :]).sum(1)
+    new_id = max_id[agent] + 1 + rank
+    ok = mask & (new_id < S)
+    sid = jnp.where(ok, new_id, S)  # out of range -> dropped by the scatters below
+
+    want_pm = ok & abstract
+    rank_pm = (same & earlier & want_pm[None, :]).sum(1)
+    free = ~red.pm_used & jnp.uint32((1 << P) - 1 if P < 32 else 0xFFFFFFFF)
+    first, has_first = lowest_set_bit(free)
+    second, has_second = lowest_set_bit(free & (free - jnp.uint32(1)))  # clear the lowest, again
+    slot = jnp.where(rank_pm == 0, first[agent], second[agent])
+    has_slot = want_pm & jnp.where(rank_pm == 0, has_first[agent], (rank_pm == 1) & has_second[agent])
+    pm_slot = jnp.where(has_slot, slot, P)
+
+    r = jnp.where(ok, agent, 0)
+    record = pack_session(host, True, abstract, False, detected, jnp.where(has_slot, slot, -1))
+    taken = jnp.where((agent[:, None] == _AGENTS[None, :]) & has_slot[:, None],
+                      jnp.uint32(1) << slot.astype(jnp.uint32)[:, None], jnp.uint32(0))  # [M, R]
+    red = red.replace(
+        sess=red.sess.at[r, sid].set(record, mode="drop"),
+        pm_used=red.pm_used | jnp.bitwise_or.reduce(taken, axis=0),
+        pm_birth=red.pm_birth.at[r, pm_slot].set(t, mode="drop"),
+    )
+    overflow = (mask & ~ok).sum() + (want_pm & ~has_slot).sum()
+    return red, overflow.astype(jnp.int32)
+
+
+def delete_sessions(red: RedState, kill: jnp.ndarray) -> RedState:
+    """Delete the sessions ``kill`` (bool[R, S]) and free their port memories."""
+    kill = kill & red.sess_alive
+    pm = red.sess_pm
+    freed = jnp.where(kill & (pm >= 0), jnp.uint32(1) << jnp.maximum(pm, 0).astype(jnp.uint32), jnp.uint32(0))
+    return red.replace(sess=jnp.where(kill, red.sess & ~SESS_ALIVE, red.sess),
+                       pm_used=red.pm_used & ~jnp.bitwise_or.reduce(freed, axis=1))
+
+
+def phishing_requests(phished_users):
+    """Allocation requests ``(agent, host, mask, overflow)`` for phished user hosts (bool[80]):
+    an abstract foothold of the zone's red agent, at most ``MAX_PHISH_PER_ZONE`` per zone and step."""
+    mine = pack_bits(phished_users)[None, :] & _USER_OWNER_WORDS  # [R, 3] packed
+    first, _ = first_set_index(mine)
+    word, bit = first // 32, (first % 32).astype(jnp.uint32)
+    mine_rest = mine & ~jnp.where(jnp.arange(mine.shape[1])[None, :] == word[:, None], jnp.uint32(1) << bit[:, None], 0)
+    second, _ = first_set_index(mine_rest)
+    n = jax.lax.population_count(mine).astype(jnp.int32).sum(1)
+    agent = jnp.concatenate([_AGENTS, _AGENTS])
+    host = _USER_SLOTS[jnp.concatenate([first, second])]
+    mask = jnp.concatenate([n >= 1, n >= 2])
+    return agent, host, mask, jnp.maximum(n - MAX_PHISH_PER_ZONE, 0).sum().astype(jnp.int32)
+
+
+# ---------------------------------------------------------------------------------------------
+# Decision (action intake) and ticking
+# ---------------------------------------------------------------------------------------------
+def decide(red: RedState, u: jnp.ndarray) -> RedState:
+    """Action intake for the red agents at the start of a step, then one tick for all.
+
+    ``u``: float[R, N_RED_UNIFORMS]; columns 0-3 are used here.
+    """
+    deciding = red.active & (red.act_remaining <= 0)
+    hs = red.host_state
+    host, any_host = choose_uniform((hs != C.H_UNKNOWN) & (hs != C.H_F), u[:, 0])
+    state = jnp.take_along_axis(hs, host[:, None], axis=1)[:, 0]
+    verb = jnp.where(any_host, choose_weighted(_FSM_PROBS[state], u[:, 1]), C.R_SLEEP)
+    session, _ = choose_uniform(red.known_ids, u[:, 2])
+    subnet, _ = choose_uniform(red.known_subnets, u[:, 3])
+
+    take = deciding & (verb != C.R_SLEEP)
+    act_verb = jnp.where(take, verb, red.act_verb)
+    act_remaining = jnp.where(take, _RED_DURATION[verb], red.act_remaining)
+    return red.replace(
+        called=red.called | red.active,
+        act_verb=act_verb,
+        act_host=jnp.where(take, host, red.act_host),
+        act_subnet=jnp.where(take, subnet, red.act_subnet),
+        act_session=jnp.where(take, session, red.act_session),
+        act_remaining=act_remaining - (act_verb != C.R_SLEEP),  # tick every stored action
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Execution
+# ---------------------------------------------------------------------------------------------
+def _exploit_choice(ports, u):
+    """Sub-exploit chosen from remembered ports (spec §5.6). ports: bool[R, 5] for 22,80,443,3390,25."""
+    p22, p80, p443, p3390, p25 = (ports[:, i] for i in range(5))
+    cand = jnp.stack([p22, p80, p443, p3390 & (p80 | p443), p25], axis=1)  # SSH, RFI, HTTPS-RFI, SQLi, Haraka
+    n = cand.sum(1)
+    # Weights increase with the exploit index, so the top-weight candidate is the last True one.
+    top = (C.EX_HARAKA - jnp.argmax(cand[:, ::-1], axis=1)).astype(jnp.int32)
+    other, _ = choose_uniform(cand & (jnp.arange(5)[None, :] != top[:, None]), u)
+    first = jnp.argmax(cand, axis=1).astype(jnp.int32)
+    return jnp.where(n > 1, other, first), n > 0
+
+
+def execute(red: RedState, hosts: HostState, topo: Topology, blocks, alive_at_start, u, t):
+    """Execute the red actions whose tick has come. Returns ``(red, hosts, RedExecution)``.
+
+    ``alive_at_start``: bool[R, S], the session table when the step's actions were filtered.
+    ``u``: float[R, N_RED_UNIFORMS]; columns 4-8 are used here.
+    """
+    v, loc, s, sid = red.act_verb, red.act_host, red.act_subnet, red.act_session
+    h = _L2G[_AGENTS, loc]
+    executed = (red.act_remaining <= 0) & (v != C.R_SLEEP)
+    start_ok = jnp.take_along_axis(alive_at_start, sid[:, None], axis=1)[:, 0]
+    dropped = executed & ~start_ok
+    run = executed & start_ok
+
+    def of_source(a):
+        return jnp.take_along_axis(a, sid[:, None], axis=1)[:, 0]
+
+    src_alive = of_source(red.sess_alive)
+    src_abs = src_alive & of_source(red.sess_abstract)
+    src_host = of_source(red.sess_host)
+    blocked = blocks[_HOST_SUBNET[src_host], _HOST_SUBNET[h]]
+
+    on_h = red.sess_alive & (red.sess_host == h[:, None])  # [R, S]
+    has_sess = on_h.any(1)
+    has_root = (on_h & red.sess_root).any(1)
+    svc_row = hosts.svc[h].astype(jnp.int32)  # [R, 9] current services of each target
+    svc = svc_row >= 0
+    base = topo.base_services[h]
+
+    # DiscoverRemoteSystems / DiscoverDeception: need only a live source session.
+    drs_ok = run & (v == C.R_DRS) & src_alive
+    dd_ok = run & (v == C.R_DD) & src_alive
+
+    # Service discovery: abstract source, no block; remembers ports (incl. decoys) in the session.
+    scan_ok = run & ((v == C.R_ASD) | (v == C.R_SSD)) & src_abs & ~blocked
+    decoy_bits = ((svc[:, C.SVC_D_APACHE] | svc[:, C.SVC_D_VSFTPD]).astype(jnp.int16)
+                  + 2 * svc[:, C.SVC_D_TOMCAT].astype(jnp.int16)
+                  + 4 * svc[:, C.SVC_D_HARAKA].astype(jnp.int16))
+    has_decoy = svc[:, C.SVC_D_APACHE:].any(1)
+    p_detect = jnp.where(v == C.R_ASD, C.P_AGGRESSIVE_SCAN_EVENT, C.P_STEALTH_SCAN_EVENT)
+    scan_event = scan_ok & ((u[:, 4] <= p_detect) | has_decoy)
+    P = red.pm_birth.shape[1]
+    pm_slot = of_source(red.sess_pm)
+    safe_slot = jnp.maximum(pm_slot, 0)
+    pm_val = red.pm_scan[_AGENTS, safe_slot, loc].astype(jnp.int32)
+    pm_idx = jnp.where(scan_ok & (pm_slot >= 0), pm_slot, P)
+    pm_scan = red.pm_scan.at[_AGENTS, pm_idx, loc].set(((t + 1) * 8).astype(jnp.int16) + decoy_bits, mode="drop")
+
+    # ExploitRemoteService: abstract source that has scanned the target, no block, some exploit.
+    in_memory = (pm_slot >= 0) & ((pm_val >> 3) > red.pm_birth[_AGENTS, safe_slot])
+    bits = pm_val & 7
+    ports = jnp.stack([jnp.ones_like(in_memory), base[:, C.SVC_APACHE] | (bits & 1 > 0), bits & 2 > 0,
+                       base[:, C.SVC_MYSQL], base[:, C.SVC_SMTP] | (bits & 4 > 0)], axis=1)
+    exploit, applicable = _exploit_choice(ports, u[:, 5])
+    ers_try = run & (v == C.R_ERS) & src_abs & in_memory & ~blocked & applicable
+    is_ssh, is_sqli = exploit == C.EX_SSH, exploit == C.EX_SQLI
+    ers_ok = ers_try & (is_ssh | is_sqli)
+    # Exploits that reach a decoy (no real service of that kind listening first): network events.
+    hits_decoy = ers_try & (
+        ((exploit == C.EX_HTTPRFI) & ~svc[:, C.SVC_APACHE] & (svc[:, C.SVC_D_APACHE] | svc[:, C.SVC_D_VSFTPD]))
+        | ((exploit == C.EX_HTTPSRFI) & svc[:, C.SVC_D_TOMCAT])
+        | ((exploit == C.EX_HARAKA) & ~svc[:, C.SVC_SMTP] & svc[:, C.SVC_D_HARAKA]))
+    shell_detected = ers_ok & (is_ssh | (u[:, 6] < C.P_SQLI_PROCESS_EVENT))
+    ssh_src_event = ers_ok & is_ssh & (u[:, 7] < C.P_SSH_ROUTE_EVENT)
+
+    # PrivilegeEscalate: needs a session on the host; escalates a random one unless already root
+    # (escalation itself needs an abstract source session).
+    pe_any = run & (v == C.R_PE) & has_sess
+    pe_ok = pe_any & (has_root | src_abs)
+    escalate = pe_any & ~has_root & src_abs
+    pick, _ = choose_uniform(on_h, u[:, 8])
+    make_root = escalate[:, None] & (jnp.arange(on_h.shape[1])[None, :] == pick[:, None])
+
+    # Impact / DegradeServices need a privileged session on the host.
+    impact_executed = executed & (v == C.R_IMP)
+    imp_ok = run & (v == C.R_IMP) & has_root & svc[:, C.SVC_OT]
+    deg_ok = run & (v == C.R_DEG) & has_root
+
+    # Host effects (several agents may touch one host in a step: combine with scatters).
+    H = C.N_HOSTS
+    net = hosts.net_event.at[h].max(scan_event | (ers_ok & is_ssh) | hits_decoy).at[src_host].max(ssh_src_event)
+    proc = hosts.proc_event.at[h].max(shell_detected)
+    # Only the zone's agent can hold a privileged session on a host, so at most one agent degrades
+    # or impacts a given host in a step: row updates cannot collide.
+    degraded = jnp.where(svc, jnp.maximum(svc_row - 20, 0), svc_row).astype(jnp.int8)
+    svc_all = hosts.svc.at[jnp.where(deg_ok, h, H)].set(degraded, mode="drop")
+    svc_all = svc_all.at[jnp.where(imp_ok, h, H), C.SVC_OT].set(jnp.int8(-1), mode="drop")
+    hosts = hosts.replace(
+        net_event=net, proc_event=proc, svc=svc_all,
+        cmd_file=hosts.cmd_file.at[h].max(ers_ok),
+        esc_file=hosts.esc_file.at[h].max(escalate),
+    )
+    success = drs_ok | scan_ok | dd_ok | ers_ok | pe_ok | imp_ok | deg_ok
+    ex = RedExecution(executed=executed, dropped=dropped, verb=v, local=loc, host=h, subnet=s, success=success,
+                      new_shell=ers_ok, shell_detected=shell_detected, reveal=pe_ok & src_alive,
+                      impact_executed=impact_executed, impact_success=imp_ok)
+    red = red.replace(
+        sess=jnp.where(make_root, red.sess | SESS_ROOT, red.sess), pm_scan=pm_scan,
+        act_verb=jnp.where(executed, C.R_SLEEP, v),  # the action is consumed once executed
+        act_remaining=jnp.where(executed, 0, red.act_remaining),
+    )
+    return red, hosts, ex
+
+
+# ---------------------------------------------------------------------------------------------
+# End of step: new sessions, re-assignment, activation, RedSessionCheck, knowledge update
+# ---------------------------------------------------------------------------------------------
+def _renumber_to_zero(red: RedState, u) -> RedState:
+    """RedSessionCheck: an active agent without session 0 renumbers a random live one to 0."""
+    need = red.sess_alive.any(1) & ~red.sess_alive[:, 0]
+    pick, _ = choose_uniform(red.sess_alive, u)
+    pick = jnp.where(need, pick, 0)
+    ids = jnp.arange(red.sess_alive.shape[1])[None, :]
+
+    moved = jnp.take_along_axis(red.sess, pick[:, None], axis=1)  # [R, 1]
+    sess = jnp.where(need[:, None] & (ids == 0), moved, red.sess)
+    sess = jnp.where(need[:, None] & (ids == pick[:, None]), sess & ~SESS_ALIVE, sess)
+    return red.replace(sess=sess)
+
+
+def end_of_step(red: RedState, ex: RedExecution, topo: Topology, phished_users, u, t, cfg: CC4Config):
+    """New sessions, (de)activation, RedSessionCheck and the knowledge update.
+
+    ``phished_users``: bool[80] footholds from this step's green phishing. ``u``: float[R,
+    N_RED_UNIFORMS]; column 9 is used here. Returns ``(red, overflow)``.
+
+    Sessions are created in the original's order: phishing (green phase), exploit shells inside the
+    attacker's zone (red phase), then re-assigned foreign shells (end of step). The phishing
+    footholds are created here rather than before red executes; nothing red does in the same step
+    could use them (their ids only become known at the end of the step).
+    """
+    foreign = _LOCAL_FOREIGN[_AGENTS, ex.local]
+    p_agent, p_host, p_mask, p_over = phishing_requests(phished_users)
+    owner = jnp.maximum(_HOST_OWNER[ex.host], 0)
+    zeros = jnp.zeros(C.N_RED, bool)
+    red, overflow = allocate(
+        red,
+        agent=jnp.concatenate([p_agent, _AGENTS, owner]),
+        host=jnp.concatenate([p_host, ex.host, ex.host]),
+        mask=jnp.concatenate([p_mask, ex.new_shell & ~foreign, ex.new_shell & foreign]),
+        abstract=jnp.concatenate([jnp.ones_like(p_mask), zeros, ~zeros]),
+        detected=jnp.concatenate([jnp.zeros_like(p_mask), ex.shell_detected, ex.shell_detected]),
+        t=t, cfg=cfg)
+    overflow = overflow + p_over
+
+    active = red.sess_alive.any(1)
+    red = _renumber_to_zero(red, u[:, 9])
+    # Every live abstract session appears in the agent's session listing: its id becomes known.
+    red = red.replace(active=active, known_ids=red.known_ids | (red.sess_alive & red.sess_abstract))
+
+    # Knowledge update (what the agent does when it next reads this step's observation).
+    hs = red.host_state
+    applied = ex.executed & ~ex.dropped & active
+    # (a) FSM transition of the executed action.
+    cur = jnp.take_along_axis(hs, ex.local[:, None], axis=1)[:, 0]
+    nxt = jnp.where(ex.success, _FSM_SUCCESS[cur, jnp.minimum(ex.verb, 8)], cur)
+    nxt = jnp.where((nxt == C.H_U) & foreign, C.H_F, nxt)
+    single = applied & (ex.verb != C.R_DRS) & (cur != C.H_UNKNOWN)
+    lidx = jnp.arange(C.RED_LOCAL)[None, :]
+    hs = jnp.where(single[:, None] & (lidx == ex.local[:, None]), nxt[:, None], hs)
+    drs = (applied & (ex.verb == C.R_DRS) & ex.success)[:, None] & (_LOCAL_SUBNET == ex.subnet[:, None])
+    # DRS success: K->KD, S->SD, U->UD, R->RD (the odd states <= R gain their "D").
+    hs = hs + (drs & (hs & 1 == 1) & (hs <= C.H_R)).astype(hs.dtype)
+    # (b) newly seen hosts: U before the agent's first decision, K afterwards.
+    presence = local_presence(red)
+    exists = topo.red_local_exists
+    seen = (drs & exists) | ((ex.reveal & applied)[:, None] & _LOCAL_REVEALS[_AGENTS, ex.local]) | presence
+    new_state = jnp.where(red.called, C.H_K, C.H_U)[:, None]
+    hs = jnp.where(active[:, None] & seen & (hs == C.H_UNKNOWN), new_state, hs)
+    # (c) session-loss check.
+    held = (hs == C.H_U) | (hs == C.H_UD) | (hs == C.H_R) | (hs == C.H_RD)
+    hs = jnp.where(active[:, None] & held & ~presence, C.H_KD, hs)
+
+    # Subnets listed with the agent's own sessions become known (only its own zone can appear).
+    in_block = presence[:, : 3 * C.SLOTS_PER_SUBNET].reshape(C.N_RED, 3, C.SLOTS_PER_SUBNET).any(2)
+    known_subnets = red.known_subnets | (in_block[:, :, None] & _BLOCK_SUBNET_ONEHOT).any(1)
+    return red.replace(host_state=hs, known_subnets=known_subnets), overflow
