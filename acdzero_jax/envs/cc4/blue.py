@@ -115,5 +115,6 @@ def apply(blue: BlueState, hosts: HostState, red: RedState, topo: Topology, exec
         found_cmd=jnp.where(analyse, hosts.cmd_file, blue.found_cmd & ~restore),
         found_esc=jnp.where(analyse, hosts.esc_file, blue.found_esc & ~restore),
         analysed=(blue.analysed | analyse) & ~restore,
+        last_proc=jnp.where(restore, -1, blue.last_proc), last_net=jnp.where(restore, -1, blue.last_net),
     )
     return blue, hosts, red, verb, host, had_red, red_left, red_on_host

@@ -81,9 +81,11 @@ class CC4Env:
             t=state.t, blocks=state.blue.blocks,
             proc_event=state.hosts.proc_event, net_event=state.hosts.net_event,
             messages=state.blue.messages, action_mask=self.action_mask(state),
-            busy=state.blue.remaining > 0, host_exists=state.topo.host_exists,
+            busy=state.blue.remaining > 0, action=state.blue.action, remaining=state.blue.remaining,
+            host_exists=state.topo.host_exists,
             base_services=state.topo.base_services, decoys=state.hosts.svc[:, C.SVC_D_APACHE:] >= 0,
             found_cmd=state.blue.found_cmd, found_esc=state.blue.found_esc, analysed=state.blue.analysed,
+            last_proc=state.blue.last_proc, last_net=state.blue.last_net,
         )
 
     # -----------------------------------------------------------------------------------------
@@ -137,7 +139,8 @@ class CC4Env:
             dropped = ex.dropped
             ria = jnp.zeros(C.N_SUBNETS, jnp.int32).at[_HOST_SUBNET[ex.host]].add(impact_exec.astype(jnp.int32))
 
-        blue = blue.replace(messages=messages)
+        blue = blue.replace(messages=messages, last_proc=jnp.where(hosts.proc_event, t, blue.last_proc),
+                            last_net=jnp.where(hosts.net_event, t, blue.last_net))
         t_next = t + 1
         events = jnp.stack([lwf, asf, ria]).astype(jnp.int32)  # [3, 9]
         by_type = events.astype(jnp.float32) * _REWARD[phase].T

@@ -93,6 +93,8 @@ class BlueState:
     found_cmd: chex.Array  # bool[H]: last Analyse of the host reported cmd.sh
     found_esc: chex.Array  # bool[H]: last Analyse of the host reported escalate.sh
     analysed: chex.Array  # bool[H]: host analysed at least once since its last Restore
+    last_proc: chex.Array  # int32[H]: last step with a process event on the host (-1 = none since Restore)
+    last_net: chex.Array  # int32[H]: same for network events
     messages: chex.Array  # bool[B, 8]: messages sent at the last step (delivered to the others)
 
 
@@ -186,12 +188,16 @@ class BlueObservation:
     messages: chex.Array  # bool[B, 8] (sent this step; agent i receives the others')
     action_mask: chex.Array  # bool[B, 242]
     busy: chex.Array  # bool[B]: the agent's action is still running (submissions are discarded)
+    action: chex.Array  # int32[B]: the agent's action in progress (or last executed), flat index
+    remaining: chex.Array  # int32[B]: ticks before it executes (0 = idle)
     host_exists: chex.Array  # bool[H]
     base_services: chex.Array  # bool[H, 9]: initial service layout (KEEP-style agents read it)
     decoys: chex.Array  # bool[H, 4]: decoys the defenders deployed (they know their own actions)
     found_cmd: chex.Array  # bool[H]
     found_esc: chex.Array  # bool[H]
     analysed: chex.Array  # bool[H]
+    last_proc: chex.Array  # int32[H]: the agents' memory of their own past observations
+    last_net: chex.Array  # int32[H]
 
 
 @struct.dataclass

@@ -1,0 +1,293 @@
+"""Attributed-graph observations (one fixed-shape ``jraph.GraphsTuple`` per blue agent) and the
+graph-edit action interface.
+
+Only information the original gives a blue agent is used (spec §8-§9, plus what KEEP-style graph
+agents read from CybORG's raw observations): the hosts of its own zone with their initial
+services, this step's events (and the agent's memory of past ones), its own Analyse results,
+decoys and in-progress actions, the block table entries into its own subnets, the mission phase,
+the comms policy and the messages it received. Nothing here reads red state.
+
+Nodes (fixed order; ``nodes["mask"]`` marks the ones that exist this step). Categorical features
+are carried as integer codes -- ``nodes["type"]`` and ``nodes["kind"]`` -- and one-hot encoded
+by the network's input layer (:func:`onehot_node_features` gives the explicit one-hot view); the
+continuous/binary features are ``nodes["x"]`` (F = 10). This keeps a step's observation of 5
+agents small enough to build and store at simulator speed.
+
+=========  =====  =================  ====================================================================
+type       count  kind (one-hot)     ``x`` features
+=========  =====  =================  ====================================================================
+Host       48     role (server/user) process / network event this step; recency of the last process /
+                  x has OTService    network event (exp(-age/10)); being restored / removed / analysed /
+                                     decoyed by the agent's running action; analysed since its Restore.
+                                     (OS: always Linux in CC4, so it carries no information.)
+Subnet     9      subnet id          own-zone flag; the 8-bit message received from the agent defending
+                                     this subnet (on each of the sender's subnets); sender flag
+Port       288    port number        6 per host (22, 1, 80, 3390, 25, 443): real service listening
+                  (22,1,80,3390,     (sshd / OTService / apache2 / mysqld / smtp as the port implies);
+                  25,443)            decoys listening (Apache, Tomcat, Haraka, Vsftpd)
+File       96     cmd.sh /           2 per host, present when the last Analyse found them: density
+                  escalate.sh        (0.9), signed (0)
+=========  =====  =================  ====================================================================
+
+Agents 0-3 use the first 16 host slots (48 for agent 4); absent hosts, their ports and files are
+masked. Edges (``edges["type"]`` in port->host, file->host, host->subnet, subnet->host,
+subnet<->subnet along the wiring (spec §1.4), pair): the pair edges, one per Block/Allow target
+(other subnet -> own subnet, 24 padded), carry ``edges["x"]`` = (pair blocked, comms policy says
+it should be blocked); other edges have zeros there. Globals (G = 12): phase one-hot, step
+fraction, steps to the next phase (/167), busy flag, remaining ticks (/5), agent one-hot.
+
+Graph-edit actions (242 per agent, same layout for all agents; ``GRAPH_TO_FLAT`` maps them to the
+simulator's flat indices): ``v * 48 + h`` for host verbs v in (Analyse, Remove, Restore,
+DeployDecoy) on host node h; ``192 + v * 24 + p`` for pair verbs (Block, Allow) on pair edge p;
+240 Monitor; 241 Sleep. The mask is the flat mask permuted (absent hosts and padding are masked;
+it does not depend on the agent being busy -- the simulator discards busy submissions).
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jraph
+import numpy as np
+
+from acdzero_jax.envs.cc4 import actions as A
+from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4.state import BlueObservation
+
+# --------------------------------------------------------------------------------------------
+# Layout
+# --------------------------------------------------------------------------------------------
+N_HOST, N_SUBNET, PORTS_PER_HOST, FILES_PER_HOST = 48, C.N_SUBNETS, 6, 2
+N_PORT, N_FILE = N_HOST * PORTS_PER_HOST, N_HOST * FILES_PER_HOST
+HOST0, SUBNET0 = 0, N_HOST
+PORT0 = SUBNET0 + N_SUBNET
+FILE0 = PORT0 + N_PORT
+N_NODES = FILE0 + N_FILE  # 441
+NODE_TYPES = ("host", "subnet", "port", "file")
+T_HOST, T_SUBNET, T_PORT, T_FILE = range(4)
+N_FEATURES = 10
+KIND_SIZES = (4, N_SUBNET, PORTS_PER_HOST, FILES_PER_HOST)  # categorical codes per node type
+KIND_OFFSET = np.cumsum((0,) + KIND_SIZES[:-1])
+N_KINDS = int(sum(KIND_SIZES))  # 21
+N_PAIRS = 24
+EDGE_TYPES = ("port->host", "file->host", "host->subnet", "subnet->host", "subnet-subnet", "pair")
+N_EDGE_FEATURES = 2
+N_GLOBALS = 12
+PORT_NUMBERS = (22, 1, 80, 3390, 25, 443)
+RECENCY_SCALE = 10.0
+
+HOST_VERBS = (C.B_ANALYSE, C.B_REMOVE, C.B_RESTORE, C.B_DECOY)
+PAIR_VERBS = (C.B_BLOCK, C.B_ALLOW)
+N_GRAPH_ACTIONS = len(HOST_VERBS) * N_HOST + len(PAIR_VERBS) * N_PAIRS + 2  # 242
+MONITOR_ACTION, SLEEP_ACTION = N_GRAPH_ACTIONS - 2, N_GRAPH_ACTIONS - 1
+
+_AGENT_SLOTS = np.full((C.N_BLUE, N_HOST), -1, dtype=np.int32)
+_AGENT_PAIRS = np.full((C.N_BLUE, N_PAIRS, 2), -1, dtype=np.int32)
+for _a in range(C.N_BLUE):
+    _s, _p = A.agent_slots(_a), A.agent_pairs(_a)
+    _AGENT_SLOTS[_a, : len(_s)] = _s
+    _AGENT_PAIRS[_a, : len(_p)] = _p
+AGENT_SLOTS = _AGENT_SLOTS  # [B, 48] global slot of each host node (-1 padding)
+AGENT_PAIRS = _AGENT_PAIRS  # [B, 24, (to, from)]
+
+
+def _edges():
+    h = np.arange(N_HOST)
+    senders, receivers, types = [], [], []
+
+    def add(s, r, t):
+        senders.append(np.asarray(s)), receivers.append(np.asarray(r)), types.append(np.full(len(s), t))
+
+    add(PORT0 + np.arange(N_PORT), np.repeat(h, PORTS_PER_HOST), 0)
+    add(FILE0 + np.arange(N_FILE), np.repeat(h, FILES_PER_HOST), 1)
+    add(h, np.full(N_HOST, -1), 2)  # receiver: the host's subnet (per agent, filled below)
+    add(np.full(N_HOST, -1), h, 3)
+    links = np.array(C.SUBNET_LINKS)
+    add(SUBNET0 + np.concatenate([links[:, 0], links[:, 1]]), SUBNET0 + np.concatenate([links[:, 1], links[:, 0]]), 4)
+    add(np.full(N_PAIRS, -1), np.full(N_PAIRS, -1), 5)
+    return np.concatenate(senders), np.concatenate(receivers), np.concatenate(types)
+
+
+_S, _R, EDGE_TYPE = _edges()
+N_EDGES = len(_S)  # 520
+E_PAIR0 = N_EDGES - N_PAIRS
+E_HOST_SUBNET0 = N_PORT + N_FILE
+E_SUBNET_HOST0 = E_HOST_SUBNET0 + N_HOST
+SENDERS = np.tile(_S, (C.N_BLUE, 1))
+RECEIVERS = np.tile(_R, (C.N_BLUE, 1))
+_host_subnet = np.where(AGENT_SLOTS >= 0, C.HOST_SUBNET[np.maximum(AGENT_SLOTS, 0)], C.BLUE_SUBNETS[0][0])
+RECEIVERS[:, E_HOST_SUBNET0:E_SUBNET_HOST0] = SUBNET0 + _host_subnet
+SENDERS[:, E_SUBNET_HOST0:E_SUBNET_HOST0 + N_HOST] = SUBNET0 + _host_subnet
+_pairs = np.where(AGENT_PAIRS >= 0, AGENT_PAIRS, 0)
+SENDERS[:, E_PAIR0:] = SUBNET0 + _pairs[:, :, 1]  # from
+RECEIVERS[:, E_PAIR0:] = SUBNET0 + _pairs[:, :, 0]  # to (own subnet)
+PAIR_VALID = (AGENT_PAIRS[:, :, 0] >= 0)
+
+# Graph action <-> flat action (per agent).
+GRAPH_TO_FLAT = np.full((C.N_BLUE, N_GRAPH_ACTIONS), -1, dtype=np.int32)
+for _a in range(C.N_BLUE):
+    for _v, _verb in enumerate(HOST_VERBS):
+        for _h in range(N_HOST):
+            if AGENT_SLOTS[_a, _h] >= 0:
+                GRAPH_TO_FLAT[_a, _v * N_HOST + _h] = A.action_index(_a, _verb, slot=int(AGENT_SLOTS[_a, _h]))
+    for _v, _verb in enumerate(PAIR_VERBS):
+        for _p in range(N_PAIRS):
+            if PAIR_VALID[_a, _p]:
+                GRAPH_TO_FLAT[_a, len(HOST_VERBS) * N_HOST + _v * N_PAIRS + _p] = A.action_index(
+                    _a, _verb, pair=tuple(int(x) for x in AGENT_PAIRS[_a, _p]))
+    GRAPH_TO_FLAT[_a, MONITOR_ACTION] = A.MONITOR_INDEX[_a]
+    GRAPH_TO_FLAT[_a, SLEEP_ACTION] = A.SLEEP_INDEX[_a]
+FLAT_TO_GRAPH = np.full((C.N_BLUE, A.MAX_ACTIONS), -1, dtype=np.int32)
+for _a in range(C.N_BLUE):
+    _valid = GRAPH_TO_FLAT[_a] >= 0
+    FLAT_TO_GRAPH[_a, GRAPH_TO_FLAT[_a, _valid]] = np.nonzero(_valid)[0]
+# Per graph action: verb and target (host node, pair edge) for action embeddings.
+GRAPH_ACTION_VERB = np.array([v for v in HOST_VERBS for _ in range(N_HOST)]
+                             + [v for v in PAIR_VERBS for _ in range(N_PAIRS)] + [C.B_MONITOR, C.B_SLEEP], dtype=np.int32)
+GRAPH_ACTION_HOST = np.array([h for _ in HOST_VERBS for h in range(N_HOST)] + [-1] * (len(PAIR_VERBS) * N_PAIRS + 2),
+                             dtype=np.int32)
+GRAPH_ACTION_PAIR = np.array([-1] * (len(HOST_VERBS) * N_HOST) + [p for _ in PAIR_VERBS for p in range(N_PAIRS)]
+                             + [-1, -1], dtype=np.int32)
+
+
+def graph_to_flat(actions: jnp.ndarray) -> jnp.ndarray:
+    """Graph action per agent (int32[..., 5]) -> the simulator's flat index (Sleep for padding)."""
+    table = jnp.asarray(GRAPH_TO_FLAT)
+    flat = jnp.take_along_axis(jnp.broadcast_to(table, actions.shape[:-1] + table.shape),
+                               actions[..., None].astype(jnp.int32), axis=-1)[..., 0]
+    return jnp.where(flat >= 0, flat, jnp.asarray(A.SLEEP_INDEX))
+
+
+def flat_to_graph(actions: jnp.ndarray) -> jnp.ndarray:
+    """Flat index per agent -> graph action (Sleep's for masked/padding indices)."""
+    table = jnp.asarray(FLAT_TO_GRAPH)
+    g = jnp.take_along_axis(jnp.broadcast_to(table, actions.shape[:-1] + table.shape),
+                            actions[..., None].astype(jnp.int32), axis=-1)[..., 0]
+    return jnp.where(g >= 0, g, SLEEP_ACTION)
+
+
+def graph_action_mask(obs: BlueObservation) -> jnp.ndarray:
+    """bool[5, 242]: the flat mask in graph-action order."""
+    table = jnp.asarray(GRAPH_TO_FLAT)
+    return (table >= 0) & jnp.take_along_axis(obs.action_mask, jnp.maximum(table, 0), axis=1)
+
+
+# --------------------------------------------------------------------------------------------
+# Builder
+# --------------------------------------------------------------------------------------------
+_SLOTS = jnp.asarray(np.maximum(AGENT_SLOTS, 0))
+_SLOT_VALID = jnp.asarray(AGENT_SLOTS >= 0)
+# Host nodes come in blocks of 16 slots (one per agent subnet): gathering whole blocks is much
+# cheaper than gathering slot by slot. Padding blocks repeat the agent's first block (masked).
+_AGENT_BLOCKS = jnp.asarray([[C.SUBNET_BLOCK[s] for s in subs] + [C.SUBNET_BLOCK[subs[0]]] * (3 - len(subs))
+                             for subs in C.BLUE_SUBNETS], dtype=jnp.int32)  # [B, 3]
+DTYPE = jnp.float32
+
+
+def per_agent_hosts(a: jnp.ndarray) -> jnp.ndarray:
+    """``a[H, ...]`` per host slot -> ``[B, 48, ...]`` in each agent's host-node order."""
+    blocks = a[: C.N_HOST_SLOTS].reshape((C.N_BLOCKS, C.SLOTS_PER_SUBNET) + a.shape[1:])
+    return blocks[_AGENT_BLOCKS].reshape((C.N_BLUE, N_HOST) + a.shape[1:])
+_PORT_REAL = np.zeros((PORTS_PER_HOST, C.N_SERVICES), bool)  # which services listen on which port
+for _i, _port in enumerate(PORT_NUMBERS):
+    _PORT_REAL[_i] = C.SERVICE_PORT == _port
+_PORT_SVC = jnp.asarray(_PORT_REAL)
+_OWNER = np.array([[i for i in range(C.N_BLUE) if s in C.BLUE_SUBNETS[i]][0] if C.SUBNET_BLUE[s] >= 0 else -1
+                   for s in range(C.N_SUBNETS)])
+
+
+def _static_kinds():
+    kind = np.zeros((C.N_BLUE, N_NODES), dtype=np.int32)
+    slots = np.maximum(AGENT_SLOTS, 0)
+    kind[:, HOST0:SUBNET0] = np.where(C.HOST_IS_SERVER[slots], 0, 1) + 2 * C.HOST_IS_OT[slots]
+    kind[:, SUBNET0:PORT0] = np.arange(N_SUBNET)
+    kind[:, PORT0:FILE0] = np.tile(np.arange(PORTS_PER_HOST), N_HOST)
+    kind[:, FILE0:] = np.tile(np.arange(FILES_PER_HOST), N_HOST)
+    return kind
+
+
+NODE_KIND = _static_kinds()  # [B, N]
+NODE_TYPE = np.repeat([T_HOST, T_SUBNET, T_PORT, T_FILE], [N_HOST, N_SUBNET, N_PORT, N_FILE]).astype(np.int32)
+
+
+def onehot_node_features(graph: jraph.GraphsTuple) -> jnp.ndarray:
+    """Explicit features ``[..., N, 4 + 21 + 10]``: type one-hot, kind one-hot, ``x`` (masked)."""
+    t, k = graph.nodes["type"], graph.nodes["kind"]
+    code = jnp.asarray(KIND_OFFSET)[t] + k
+    x = jnp.concatenate([jax.nn.one_hot(t, 4), jax.nn.one_hot(code, N_KINDS), graph.nodes["x"].astype(jnp.float32)], -1)
+    return x * graph.nodes["mask"][..., None]
+
+
+def graph_observation(obs: BlueObservation) -> jraph.GraphsTuple:
+    """One padded graph per blue agent; every leaf has a leading agent axis of size 5."""
+    f32 = lambda x: x.astype(DTYPE)  # noqa: E731
+    B = C.N_BLUE
+    hosts = per_agent_hosts
+    exists = hosts(obs.host_exists) & _SLOT_VALID  # [B, 48]
+    t_now = obs.t - 1  # the step just executed
+
+    # Own running action: verb and target host per agent.
+    verb = jnp.asarray(A.ACTION_VERB)[jnp.arange(B), obs.action]
+    target = jnp.asarray(A.ACTION_HOST)[jnp.arange(B), obs.action]
+    running = (obs.remaining > 0)[:, None] & (_SLOTS == target[:, None])
+
+    def recency(last):
+        last = hosts(last)
+        return jnp.where(last >= 0, jnp.exp(-(t_now - last).astype(jnp.float32) / RECENCY_SCALE), 0.0).astype(DTYPE)
+
+    zero = jnp.zeros((B, N_HOST), DTYPE)
+    host_x = jnp.stack([
+        f32(hosts(obs.proc_event)), f32(hosts(obs.net_event)), recency(obs.last_proc), recency(obs.last_net),
+        f32(running & (verb == C.B_RESTORE)[:, None]), f32(running & (verb == C.B_REMOVE)[:, None]),
+        f32(running & (verb == C.B_ANALYSE)[:, None]), f32(running & (verb == C.B_DECOY)[:, None]),
+        f32(hosts(obs.analysed)), zero,
+    ], -1)
+
+    # Ports: listening = a real service of the snapshot on that port, or a deployed decoy.
+    real = (hosts(obs.base_services)[:, :, None, :C.SVC_D_APACHE]
+            & _PORT_SVC[None, None, :, :C.SVC_D_APACHE]).any(-1)  # [B, 48, 6]
+    dec = hosts(obs.decoys)[:, :, None, :] & _PORT_SVC[None, None, :, C.SVC_D_APACHE:]  # [B, 48, 6, 4]
+    listening = (real | dec.any(-1)) & exists[..., None]
+    port_x = jnp.concatenate([f32(real)[..., None], f32(dec), jnp.zeros(real.shape + (N_FEATURES - 5,), DTYPE)], -1)
+
+    files = hosts(jnp.stack([obs.found_cmd, obs.found_esc], -1)) & exists[..., None]  # [B, 48, 2]
+    file_x = jnp.broadcast_to(jnp.asarray([0.9] + [0.0] * (N_FEATURES - 1), DTYPE), files.shape + (N_FEATURES,))
+
+    owner = jnp.asarray(_OWNER)
+    msg = obs.messages[jnp.maximum(owner, 0)]  # [9, 8]
+    from_other = (owner[None, :] >= 0) & (owner[None, :] != jnp.arange(B)[:, None])  # [B, 9]
+    subnet_x = jnp.concatenate([f32(jnp.asarray(C.BLUE_ZONE))[..., None],
+                                f32(msg[None] & from_other[..., None]), f32(from_other)[..., None]], -1)
+
+    node_mask = jnp.concatenate([exists, jnp.ones((B, N_SUBNET), bool), listening.reshape(B, N_PORT),
+                                 files.reshape(B, N_FILE)], axis=1)
+    x = jnp.concatenate([host_x, subnet_x, port_x.reshape(B, N_PORT, N_FEATURES),
+                         file_x.reshape(B, N_FILE, N_FEATURES)], axis=1) * f32(node_mask)[..., None]
+
+    # Edges: masks follow the endpoints; pair edges carry the block / policy bits.
+    senders, receivers = jnp.asarray(SENDERS), jnp.asarray(RECEIVERS)
+    edge_mask = jnp.take_along_axis(node_mask, senders, 1) & jnp.take_along_axis(node_mask, receivers, 1)
+    valid = jnp.asarray(PAIR_VALID)
+    edge_mask = jnp.concatenate([edge_mask[:, :E_PAIR0], valid], axis=1)
+    pairs = jnp.asarray(_pairs)
+    blocked = obs.blocks[pairs[:, :, 1], pairs[:, :, 0]] & valid
+    should = jnp.asarray(C.POLICY_SHOULD_BLOCK)[obs.phase][pairs[:, :, 0], pairs[:, :, 1]] & valid
+    edge_x = jnp.concatenate([jnp.zeros((B, E_PAIR0, 2), DTYPE), f32(jnp.stack([blocked, should], -1))], axis=1)
+
+    starts = jnp.asarray(C.phase_starts())
+    next_start = jnp.where(obs.phase == 0, starts[0], jnp.where(obs.phase == 1, starts[1], C.EPISODE_STEPS - 1))
+    g32 = lambda x: x.astype(jnp.float32)  # noqa: E731
+    g = jnp.concatenate([
+        jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32)[obs.phase], (B, 3)),
+        jnp.broadcast_to(g32(obs.t) / (C.EPISODE_STEPS - 1), (B, 1)),
+        jnp.broadcast_to(g32(next_start - obs.t) / 167.0, (B, 1)),
+        g32(obs.busy)[:, None], g32(obs.remaining)[:, None] / 5.0,
+        jnp.eye(B, dtype=jnp.float32),
+    ], -1)
+
+    return jraph.GraphsTuple(
+        nodes={"x": x, "type": jnp.broadcast_to(jnp.asarray(NODE_TYPE), (B, N_NODES)),
+               "kind": jnp.asarray(NODE_KIND), "mask": node_mask},
+        edges={"x": edge_x, "type": jnp.broadcast_to(jnp.asarray(EDGE_TYPE), (B, N_EDGES)), "mask": edge_mask},
+        senders=senders, receivers=receivers, globals=g[:, None, :],
+        n_node=jnp.full((B, 1), N_NODES, jnp.int32), n_edge=jnp.full((B, 1), N_EDGES, jnp.int32),
+    )
