@@ -43,49 +43,18 @@ def parse_args(argv=None):
 
 
 def run(policy: str, episodes: int, seed: int, batch: int):
-    import jax
-
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4.policies import get_policy
-    from acdzero_jax.envs.cc4.rollout import policy_from_reference, run_episodes
+    from acdzero_jax.envs.cc4.rollout import policy_from_reference, run_episodes_chunked
 
     env = CC4Env()
     act = policy_from_reference(get_policy(policy))
-    runner = jax.jit(lambda k, n: run_episodes(env, act, k, n), static_argnums=1)
-    keys = jax.random.split(jax.random.key(seed), (episodes + batch - 1) // batch)
-    chunks, done, t0 = [], 0, time.time()
-    for i, k in enumerate(keys):
-        n = min(batch, episodes - done)
-        res = jax.device_get(runner(k, n))
-        chunks.append(res)
-        done += n
-        print(f"  [{done}/{episodes} episodes] {time.time() - t0:6.1f}s  running mean score "
-              f"{np.concatenate([c.score for c in chunks]).mean():9.1f}", flush=True)
+    t0 = time.time()
+    chunks = run_episodes_chunked(env, act, seed, episodes, batch, log=lambda m: print(m, flush=True))
     cat = lambda f: np.concatenate([f(c) for c in chunks])  # noqa: E731
     return {"score": cat(lambda c: c.score), "rewards": cat(lambda c: c.rewards),
             "reward_breakdown": cat(lambda c: c.reward_breakdown), "event_breakdown": cat(lambda c: c.event_breakdown),
             "restore_cost": cat(lambda c: c.restore_cost), "seconds": time.time() - t0}
-
-
-def breakdown_dict(rb: np.ndarray, eb: np.ndarray, rc: np.ndarray) -> dict:
-    """Means over episodes, keyed like reference.json (full 499 executed steps)."""
-    from acdzero_jax.envs.cc4 import constants as C
-
-    out = {"by_type_zone_phase": {}, "by_type_zone": {}, "events_by_type_zone": {}, "by_type": {}, "by_phase": {},
-           "restore_cost_by_phase": {str(p): float(rc[:, p].mean()) for p in range(3)},
-           "restore_cost": float(rc.sum(1).mean())}
-    for ty in range(3):
-        tname = C.REWARD_TYPES[ty]
-        out["by_type"][tname] = float(rb[:, :, ty].sum((1, 2)).mean())
-        for z in range(C.N_SUBNETS):
-            key = f"{tname}|{C.SUBNET_NAMES[z]}"
-            out["by_type_zone"][key] = float(rb[:, :, ty, z].sum(1).mean())
-            out["events_by_type_zone"][key] = float(eb[:, :, ty, z].sum(1).mean())
-            for p in range(3):
-                out["by_type_zone_phase"][f"{key}|{p}"] = float(rb[:, p, ty, z].mean())
-    for p in range(3):
-        out["by_phase"][str(p)] = float(rb[:, p].sum((1, 2)).mean() + rc[:, p].mean())
-    return out
 
 
 def compare(report: dict, policy: str, margin_frac: float, reference: str | None) -> dict:
@@ -123,6 +92,8 @@ def main(argv=None):
     print(f"CC4 calibration: policy={args.policy} episodes={args.episodes} seed={args.seed}", flush=True)
     res = run(args.policy, args.episodes, args.seed, args.batch)
     s = res["score"]
+    from acdzero_jax.evaluation import breakdown_dict
+
     report = {
         "policy": args.policy, "episodes": int(len(s)), "seed": args.seed,
         "score_mean": float(s.mean()), "score_std": float(s.std(ddof=1)), "score_se": float(s.std(ddof=1) / np.sqrt(len(s))),

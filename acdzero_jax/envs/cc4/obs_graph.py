@@ -112,6 +112,12 @@ N_EDGES = len(_S)  # 520
 E_PAIR0 = N_EDGES - N_PAIRS
 E_HOST_SUBNET0 = N_PORT + N_FILE
 E_SUBNET_HOST0 = E_HOST_SUBNET0 + N_HOST
+EDGE_RANGES = {}  # edge type name -> (first, end) in the fixed edge order
+_lo = 0
+for _name in EDGE_TYPES:
+    _n = int((EDGE_TYPE == EDGE_TYPES.index(_name)).sum())
+    EDGE_RANGES[_name] = (_lo, _lo + _n)
+    _lo += _n
 SENDERS = np.tile(_S, (C.N_BLUE, 1))
 RECEIVERS = np.tile(_R, (C.N_BLUE, 1))
 _host_subnet = np.where(AGENT_SLOTS >= 0, C.HOST_SUBNET[np.maximum(AGENT_SLOTS, 0)], C.BLUE_SUBNETS[0][0])
@@ -181,18 +187,18 @@ _SLOT_VALID = jnp.asarray(AGENT_SLOTS >= 0)
 _AGENT_BLOCKS = jnp.asarray([[C.SUBNET_BLOCK[s] for s in subs] + [C.SUBNET_BLOCK[subs[0]]] * (3 - len(subs))
                              for subs in C.BLUE_SUBNETS], dtype=jnp.int32)  # [B, 3]
 DTYPE = jnp.float32
-
-
-def per_agent_hosts(a: jnp.ndarray) -> jnp.ndarray:
-    """``a[H, ...]`` per host slot -> ``[B, 48, ...]`` in each agent's host-node order."""
-    blocks = a[: C.N_HOST_SLOTS].reshape((C.N_BLOCKS, C.SLOTS_PER_SUBNET) + a.shape[1:])
-    return blocks[_AGENT_BLOCKS].reshape((C.N_BLUE, N_HOST) + a.shape[1:])
 _PORT_REAL = np.zeros((PORTS_PER_HOST, C.N_SERVICES), bool)  # which services listen on which port
 for _i, _port in enumerate(PORT_NUMBERS):
     _PORT_REAL[_i] = C.SERVICE_PORT == _port
 _PORT_SVC = jnp.asarray(_PORT_REAL)
-_OWNER = np.array([[i for i in range(C.N_BLUE) if s in C.BLUE_SUBNETS[i]][0] if C.SUBNET_BLUE[s] >= 0 else -1
-                   for s in range(C.N_SUBNETS)])
+# Blue agent defending each subnet (-1: contractor network and internet).
+_OWNER = np.array([int(C.SUBNET_BLUE[s]) for s in range(C.N_SUBNETS)], dtype=np.int32)
+
+
+def agent_hosts(x: jnp.ndarray, agent) -> jnp.ndarray:
+    """``x[H, ...]`` per host slot -> ``[48, ...]`` in ``agent``'s host-node order."""
+    blocks = x[: C.N_HOST_SLOTS].reshape((C.N_BLOCKS, C.SLOTS_PER_SUBNET) + x.shape[1:])
+    return blocks[_AGENT_BLOCKS[agent]].reshape((N_HOST,) + x.shape[1:])
 
 
 def _static_kinds():
@@ -219,75 +225,71 @@ def onehot_node_features(graph: jraph.GraphsTuple) -> jnp.ndarray:
 
 def graph_observation(obs: BlueObservation) -> jraph.GraphsTuple:
     """One padded graph per blue agent; every leaf has a leading agent axis of size 5."""
+    return jax.vmap(agent_graph, in_axes=(None, 0))(obs, jnp.arange(C.N_BLUE))
+
+
+def agent_graph(obs: BlueObservation, agent) -> jraph.GraphsTuple:
+    """The graph observation of one agent (``agent`` may be traced, e.g. under ``vmap``)."""
     f32 = lambda x: x.astype(DTYPE)  # noqa: E731
-    B = C.N_BLUE
-    hosts = per_agent_hosts
-    exists = hosts(obs.host_exists) & _SLOT_VALID  # [B, 48]
+    hosts = lambda x: agent_hosts(x, agent)  # noqa: E731
+    slots, slot_valid = _SLOTS[agent], _SLOT_VALID[agent]
+    exists = hosts(obs.host_exists) & slot_valid  # [48]
     t_now = obs.t - 1  # the step just executed
 
-    # Own running action: verb and target host per agent.
-    verb = jnp.asarray(A.ACTION_VERB)[jnp.arange(B), obs.action]
-    target = jnp.asarray(A.ACTION_HOST)[jnp.arange(B), obs.action]
-    running = (obs.remaining > 0)[:, None] & (_SLOTS == target[:, None])
+    # Own running action: verb and target host.
+    verb = jnp.asarray(A.ACTION_VERB)[agent, obs.action[agent]]
+    target = jnp.asarray(A.ACTION_HOST)[agent, obs.action[agent]]
+    running = (obs.remaining[agent] > 0) & (slots == target)
 
     def recency(last):
         last = hosts(last)
         return jnp.where(last >= 0, jnp.exp(-(t_now - last).astype(jnp.float32) / RECENCY_SCALE), 0.0).astype(DTYPE)
 
-    zero = jnp.zeros((B, N_HOST), DTYPE)
     host_x = jnp.stack([
         f32(hosts(obs.proc_event)), f32(hosts(obs.net_event)), recency(obs.last_proc), recency(obs.last_net),
-        f32(running & (verb == C.B_RESTORE)[:, None]), f32(running & (verb == C.B_REMOVE)[:, None]),
-        f32(running & (verb == C.B_ANALYSE)[:, None]), f32(running & (verb == C.B_DECOY)[:, None]),
-        f32(hosts(obs.analysed)), zero,
+        f32(running & (verb == C.B_RESTORE)), f32(running & (verb == C.B_REMOVE)),
+        f32(running & (verb == C.B_ANALYSE)), f32(running & (verb == C.B_DECOY)),
+        f32(hosts(obs.analysed)), jnp.zeros(N_HOST, DTYPE),
     ], -1)
 
     # Ports: listening = a real service of the snapshot on that port, or a deployed decoy.
-    real = (hosts(obs.base_services)[:, :, None, :C.SVC_D_APACHE]
-            & _PORT_SVC[None, None, :, :C.SVC_D_APACHE]).any(-1)  # [B, 48, 6]
-    dec = hosts(obs.decoys)[:, :, None, :] & _PORT_SVC[None, None, :, C.SVC_D_APACHE:]  # [B, 48, 6, 4]
-    listening = (real | dec.any(-1)) & exists[..., None]
+    real = (hosts(obs.base_services)[:, None, :C.SVC_D_APACHE] & _PORT_SVC[None, :, :C.SVC_D_APACHE]).any(-1)
+    dec = hosts(obs.decoys)[:, None, :] & _PORT_SVC[None, :, C.SVC_D_APACHE:]  # [48, 6, 4]
+    listening = (real | dec.any(-1)) & exists[:, None]
     port_x = jnp.concatenate([f32(real)[..., None], f32(dec), jnp.zeros(real.shape + (N_FEATURES - 5,), DTYPE)], -1)
 
-    files = hosts(jnp.stack([obs.found_cmd, obs.found_esc], -1)) & exists[..., None]  # [B, 48, 2]
+    files = hosts(jnp.stack([obs.found_cmd, obs.found_esc], -1)) & exists[:, None]  # [48, 2]
     file_x = jnp.broadcast_to(jnp.asarray([0.9] + [0.0] * (N_FEATURES - 1), DTYPE), files.shape + (N_FEATURES,))
 
     owner = jnp.asarray(_OWNER)
-    msg = obs.messages[jnp.maximum(owner, 0)]  # [9, 8]
-    from_other = (owner[None, :] >= 0) & (owner[None, :] != jnp.arange(B)[:, None])  # [B, 9]
-    subnet_x = jnp.concatenate([f32(jnp.asarray(C.BLUE_ZONE))[..., None],
-                                f32(msg[None] & from_other[..., None]), f32(from_other)[..., None]], -1)
+    from_other = (owner >= 0) & (owner != agent)  # [9]
+    msg = obs.messages[jnp.maximum(owner, 0)] & from_other[:, None]  # [9, 8]
+    subnet_x = jnp.concatenate([f32(jnp.asarray(C.BLUE_ZONE)[agent])[:, None], f32(msg), f32(from_other)[:, None]], -1)
 
-    node_mask = jnp.concatenate([exists, jnp.ones((B, N_SUBNET), bool), listening.reshape(B, N_PORT),
-                                 files.reshape(B, N_FILE)], axis=1)
-    x = jnp.concatenate([host_x, subnet_x, port_x.reshape(B, N_PORT, N_FEATURES),
-                         file_x.reshape(B, N_FILE, N_FEATURES)], axis=1) * f32(node_mask)[..., None]
+    node_mask = jnp.concatenate([exists, jnp.ones(N_SUBNET, bool), listening.reshape(N_PORT), files.reshape(N_FILE)])
+    x = jnp.concatenate([host_x, subnet_x, port_x.reshape(N_PORT, N_FEATURES), file_x.reshape(N_FILE, N_FEATURES)],
+                        axis=0) * f32(node_mask)[:, None]
 
     # Edges: masks follow the endpoints; pair edges carry the block / policy bits.
-    senders, receivers = jnp.asarray(SENDERS), jnp.asarray(RECEIVERS)
-    edge_mask = jnp.take_along_axis(node_mask, senders, 1) & jnp.take_along_axis(node_mask, receivers, 1)
-    valid = jnp.asarray(PAIR_VALID)
-    edge_mask = jnp.concatenate([edge_mask[:, :E_PAIR0], valid], axis=1)
-    pairs = jnp.asarray(_pairs)
-    blocked = obs.blocks[pairs[:, :, 1], pairs[:, :, 0]] & valid
-    should = jnp.asarray(C.POLICY_SHOULD_BLOCK)[obs.phase][pairs[:, :, 0], pairs[:, :, 1]] & valid
-    edge_x = jnp.concatenate([jnp.zeros((B, E_PAIR0, 2), DTYPE), f32(jnp.stack([blocked, should], -1))], axis=1)
+    senders, receivers = jnp.asarray(SENDERS)[agent], jnp.asarray(RECEIVERS)[agent]
+    valid = jnp.asarray(PAIR_VALID)[agent]
+    edge_mask = jnp.concatenate([(node_mask[senders] & node_mask[receivers])[:E_PAIR0], valid])
+    pairs = jnp.asarray(_pairs)[agent]
+    blocked = obs.blocks[pairs[:, 1], pairs[:, 0]] & valid
+    should = jnp.asarray(C.POLICY_SHOULD_BLOCK)[obs.phase][pairs[:, 0], pairs[:, 1]] & valid
+    edge_x = jnp.concatenate([jnp.zeros((E_PAIR0, 2), DTYPE), f32(jnp.stack([blocked, should], -1))], axis=0)
 
     starts = jnp.asarray(C.phase_starts())
     next_start = jnp.where(obs.phase == 0, starts[0], jnp.where(obs.phase == 1, starts[1], C.EPISODE_STEPS - 1))
-    g32 = lambda x: x.astype(jnp.float32)  # noqa: E731
+    g32 = lambda x: jnp.asarray(x, jnp.float32).reshape(1)  # noqa: E731
     g = jnp.concatenate([
-        jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32)[obs.phase], (B, 3)),
-        jnp.broadcast_to(g32(obs.t) / (C.EPISODE_STEPS - 1), (B, 1)),
-        jnp.broadcast_to(g32(next_start - obs.t) / 167.0, (B, 1)),
-        g32(obs.busy)[:, None], g32(obs.remaining)[:, None] / 5.0,
-        jnp.eye(B, dtype=jnp.float32),
-    ], -1)
+        jax.nn.one_hot(obs.phase, 3), g32(obs.t) / (C.EPISODE_STEPS - 1), g32(next_start - obs.t) / 167.0,
+        g32(obs.busy[agent]), g32(obs.remaining[agent]) / 5.0, jax.nn.one_hot(agent, C.N_BLUE),
+    ])
 
     return jraph.GraphsTuple(
-        nodes={"x": x, "type": jnp.broadcast_to(jnp.asarray(NODE_TYPE), (B, N_NODES)),
-               "kind": jnp.asarray(NODE_KIND), "mask": node_mask},
-        edges={"x": edge_x, "type": jnp.broadcast_to(jnp.asarray(EDGE_TYPE), (B, N_EDGES)), "mask": edge_mask},
-        senders=senders, receivers=receivers, globals=g[:, None, :],
-        n_node=jnp.full((B, 1), N_NODES, jnp.int32), n_edge=jnp.full((B, 1), N_EDGES, jnp.int32),
+        nodes={"x": x, "type": jnp.asarray(NODE_TYPE), "kind": jnp.asarray(NODE_KIND)[agent], "mask": node_mask},
+        edges={"x": edge_x, "type": jnp.asarray(EDGE_TYPE), "mask": edge_mask},
+        senders=senders, receivers=receivers, globals=g[None, :],
+        n_node=jnp.full((1,), N_NODES, jnp.int32), n_edge=jnp.full((1,), N_EDGES, jnp.int32),
     )

@@ -38,6 +38,25 @@ def policy_from_reference(policy) -> ActFn:
     return act
 
 
+def run_episodes_chunked(env: CC4Env, act: ActFn, seed: int, n_episodes: int, batch: int,
+                         collect: Callable | None = None, log: Callable[[str], None] | None = print):
+    """``run_episodes`` in chunks of ``batch`` parallel episodes (bounded memory), on the host.
+
+    Returns a list of per-chunk :class:`EpisodeResults` (numpy). Reproducible from ``seed``.
+    """
+    import time
+
+    runner = jax.jit(lambda k, n: run_episodes(env, act, k, n, collect=collect), static_argnums=1)
+    chunks, done, t0 = [], 0, time.time()
+    for k in jax.random.split(jax.random.key(seed), (n_episodes + batch - 1) // batch):
+        n = min(batch, n_episodes - done)
+        chunks.append(jax.device_get(runner(k, n)))
+        done += n
+        if log:
+            log(f"  [{done}/{n_episodes} episodes] {time.time() - t0:6.1f}s")
+    return chunks
+
+
 def run_episodes(env: CC4Env, act: ActFn, key: jax.Array, n_episodes: int,
                  collect: Callable | None = None) -> EpisodeResults:
     """Play ``n_episodes`` episodes in parallel. Jit-compatible (``n_episodes`` static)."""

@@ -1,0 +1,132 @@
+"""The five ACDZero blue agents acting on CC4: observation views, search or actor, messages.
+
+Parameters of the 5 agents are stacked on a leading axis and every per-agent computation is
+``vmap``-ped over it. An agent decides only when it is idle (``obs.busy`` False): a submission
+while its previous action runs would be discarded by the simulator -- and would still cost -1 if
+it were a Restore -- so busy agents submit Sleep and their step is not a decision point.
+
+Messages (8 bits per agent and step, received by the others on their Subnet nodes) follow a
+fixed summary protocol of the sender's own observation (``summary_messages``); the paper does not
+specify the content, and a fixed protocol keeps the action space that of the original.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from acdzero_jax.envs.cc4 import actions as A
+from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import obs_graph as G
+from acdzero_jax.envs.cc4.obs_flat import flat_observation
+from acdzero_jax.envs.cc4.state import BlueObservation
+from acdzero_jax.networks import AgentNetworks
+from acdzero_jax.search import SearchConfig, actor_policy, make_search, masked_logits
+
+_ZONE_SLOTS = jnp.asarray(C.HOST_BLUE[None, :] == jnp.arange(C.N_BLUE)[:, None])  # [B, H]
+
+
+def summary_messages(obs: BlueObservation) -> jax.Array:
+    """bool[5, 8]: per agent, bits of its own zone this step -- process event, network event,
+    process / network event in the last 10 steps, running Restore, running Remove, events on >= 2
+    hosts, busy."""
+    zone = _ZONE_SLOTS
+    t = obs.t - 1
+    recent = lambda last: (zone & (last[None, :] >= 0) & (t - last[None, :] < 10)).any(1)  # noqa: E731
+    verb = jnp.asarray(A.ACTION_VERB)[jnp.arange(C.N_BLUE), obs.action]
+    running = obs.remaining > 0
+    hot = (zone & (obs.proc_event | obs.net_event)[None, :]).sum(1)
+    return jnp.stack([(zone & obs.proc_event[None]).any(1), (zone & obs.net_event[None]).any(1),
+                      recent(obs.last_proc), recent(obs.last_net), running & (verb == C.B_RESTORE),
+                      running & (verb == C.B_REMOVE), hot >= 2, obs.busy], axis=1)
+
+
+def per_agent(tree):
+    """``[B, 5, ...]`` -> ``[5, B, ...]``."""
+    return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tree)
+
+
+@chex.dataclass(frozen=True)
+class Decision:
+    """What the agents did at one step, for a batch of environments (shapes [B, 5, ...])."""
+
+    flat_actions: chex.Array  # int32[B, 5]: submitted to the simulator
+    messages: chex.Array  # bool[B, 5, 8]
+    action: chex.Array  # int32[B, 5]: graph action (Sleep when busy)
+    decision: chex.Array  # bool[B, 5]: the agent was idle (a decision point)
+    valid: chex.Array  # bool[B, 5, A]
+    behaviour_logp: chex.Array  # f32[B, 5]: log pi_theta_old(action) (the actor at collection time)
+    search_policy: chex.Array  # f32[B, 5, A] (the actor's own policy when no search runs)
+    value: chex.Array  # f32[B, 5]: critic value (scaled)
+
+
+@dataclasses.dataclass(frozen=True)
+class ACDZeroAgents:
+    networks: AgentNetworks
+    search_cfg: SearchConfig = SearchConfig()
+    messages: str = "summary"  # "summary" | "none"
+
+    def views(self, obs: BlueObservation):
+        """Per-agent observations ``[B, 5, ...]``, valid masks ``[B, 5, A]`` and decision flags."""
+        if self.networks.observation == "graph":
+            views = jax.vmap(G.graph_observation)(obs)
+        else:
+            views = jax.vmap(flat_observation)(obs).astype(jnp.float32)
+        return views, jax.vmap(G.graph_action_mask)(obs), ~obs.busy
+
+    def _messages(self, obs):
+        if self.messages == "none":
+            return jnp.zeros(obs.busy.shape + (C.MESSAGE_BITS,), bool)
+        return jax.vmap(summary_messages)(obs)
+
+    def decide(self, params: Any, obs: BlueObservation, key: jax.Array, search: bool, train: bool,
+               act_with_search=True) -> Decision:
+        """One decision for every agent of a batch of environments (``obs`` batched [B]).
+
+        With ``search``, the search runs and its policy is returned as ``search_policy``; the action
+        is the search's when ``act_with_search`` (a bool, may be traced) and otherwise sampled from
+        the actor (the search then only provides distillation targets).
+        """
+        views, valid, decision = self.views(obs)
+        k_search, k_actor = jax.random.split(key)
+        keys = jax.random.split(k_search, C.N_BLUE)
+        if search:
+            run = make_search(self.networks, self.search_cfg)
+            out = jax.vmap(lambda p, o, v, k: run(p, o, v, k, train))(params, per_agent(views), per_agent(valid), keys)
+            # PPO's baseline is the critic's root value (not the search value), and its ratio is taken
+            # against the actor at collection time (see train.py)
+            actor_action = jax.random.categorical(k_actor, out.prior_logits, -1).astype(jnp.int32)
+            action = jnp.where(act_with_search, out.action, actor_action)
+            weights, value = out.action_weights, out.prior_value
+            logp = jnp.take_along_axis(jax.nn.log_softmax(out.prior_logits, -1), action[..., None], -1)[..., 0]
+        else:
+            act = actor_policy(self.networks)
+            action, logits, value = jax.vmap(lambda p, o, v, k: act(p, o, v, k, greedy=not train))(
+                params, per_agent(views), per_agent(valid), keys)
+            weights = jax.nn.softmax(logits, -1)
+            logp = jnp.take_along_axis(jax.nn.log_softmax(logits, -1), action[..., None], -1)[..., 0]
+        action, weights, logp, value = (per_agent(x) for x in (action, weights, logp, value))
+        action = jnp.where(decision, action, G.SLEEP_ACTION)
+        return Decision(flat_actions=G.graph_to_flat(action), messages=self._messages(obs), action=action,
+                        decision=decision, valid=valid, behaviour_logp=logp, search_policy=weights, value=value)
+
+    def act(self, params, obs: BlueObservation, key, search: bool = False):
+        """Deployment: actions for one environment (unbatched ``obs``) -> (flat int32[5], bool[5, 8]).
+
+        ``search=False`` is the paper's deployment mode (the distilled actor alone, greedy);
+        ``search=True`` runs MCTS with the evaluation temperature.
+        """
+        d = self.decide(params, jax.tree.map(lambda x: x[None], obs), key, search=search, train=False)
+        return d.flat_actions[0], d.messages[0]
+
+
+def actor_logits(networks: AgentNetworks, params, views, valid):
+    """Masked actor logits and values for per-agent batches: views ``[5, B, ...]`` -> [5, B, A]."""
+    def one(p, o, v):
+        root = jax.vmap(networks.represent, in_axes=(None, 0))(p, o)
+        logits, value = jax.vmap(networks.predict, in_axes=(None, 0, 0))(p, root.latent, root.keys)
+        return masked_logits(logits, v), value
+    return jax.vmap(one)(params, views, valid)

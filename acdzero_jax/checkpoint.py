@@ -1,0 +1,99 @@
+"""Run folders: config, full training state (exact resume) and the policy (for evaluation).
+
+Layout of a run folder::
+
+    config.json          the TrainConfig (+ preset, seed) that made the run
+    metrics.jsonl        one JSON line per update (appended; truncated to the checkpoint on resume)
+    checkpoint/state.msgpack, checkpoint/meta.json   full RunnerState (params, optimiser, envs, key)
+    policy.msgpack, policy.json                      stacked agent parameters + what they are
+    learning_curve.png
+
+States are serialised with ``flax.serialization`` (msgpack); PRNG keys are stored as their raw
+key data.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+from flax import serialization
+
+FORMAT = "acdzero-jax/1"
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def _keys_to_data(tree):
+    return jax.tree.map(lambda x: jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x,
+                        tree)
+
+
+def _atomic_write(path: Path, data: bytes):
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def save_state(run_dir: str | Path, runner, meta: dict):
+    d = Path(run_dir) / "checkpoint"
+    d.mkdir(parents=True, exist_ok=True)
+    state = jax.device_get(_keys_to_data(runner))
+    _atomic_write(d / "state.msgpack", serialization.to_bytes(state))
+    _atomic_write(d / "meta.json", json.dumps({"format": FORMAT, **meta}, indent=1).encode())
+
+
+def load_state(run_dir: str | Path, template):
+    """Restore a RunnerState into the structure of ``template`` (from ``init``)."""
+    d = Path(run_dir) / "checkpoint"
+    if not (d / "state.msgpack").exists():
+        raise CheckpointError(f"no checkpoint in {d} (expected state.msgpack and meta.json)")
+    meta = json.loads((d / "meta.json").read_text())
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{d}: unknown checkpoint format {meta.get('format')!r} (expected {FORMAT})")
+    target = jax.device_get(_keys_to_data(template))
+    try:
+        state = serialization.from_bytes(target, (d / "state.msgpack").read_bytes())
+    except Exception as e:  # structure / shape mismatch
+        raise CheckpointError(f"{d}: checkpoint does not match this configuration ({e})") from e
+    _check_shapes(target, state, str(d))
+    state = state.replace(key=jax.random.wrap_key_data(np.asarray(state.key)))
+    return jax.tree.map(lambda x: x, state), meta
+
+
+def _check_shapes(want, got, where: str):
+    for (path, a), (_, b) in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree_util.tree_flatten_with_path(got)[0]):
+        if np.shape(a) != np.shape(b):
+            raise CheckpointError(f"{where}: shape mismatch at {jax.tree_util.keystr(path)}: "
+                                  f"checkpoint {np.shape(b)}, expected {np.shape(a)}")
+
+
+def save_policy(run_dir: str | Path, params, info: dict):
+    d = Path(run_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    _atomic_write(d / "policy.msgpack", serialization.to_bytes(jax.device_get(params)))
+    _atomic_write(d / "policy.json", json.dumps({"format": FORMAT, **info}, indent=1).encode())
+
+
+def load_policy(run_dir: str | Path, template_params, expect: dict | None = None):
+    """Load stacked agent parameters; ``expect`` (e.g. {"algo": ...}) must match policy.json."""
+    d = Path(run_dir)
+    if not (d / "policy.msgpack").exists() or not (d / "policy.json").exists():
+        raise CheckpointError(f"{d} is not a policy checkpoint (expected policy.msgpack and policy.json)")
+    info = json.loads((d / "policy.json").read_text())
+    if info.get("format") != FORMAT:
+        raise CheckpointError(f"{d}: unknown policy format {info.get('format')!r} (expected {FORMAT})")
+    for k, v in (expect or {}).items():
+        if info.get(k) != v:
+            raise CheckpointError(f"{d}: policy {k} is {info.get(k)!r}, expected {v!r}")
+    target = jax.device_get(template_params)
+    try:
+        params = serialization.from_bytes(target, (d / "policy.msgpack").read_bytes())
+    except Exception as e:
+        raise CheckpointError(f"{d}: policy does not match the configuration in config.json ({e})") from e
+    _check_shapes(target, params, str(d))
+    return params, info

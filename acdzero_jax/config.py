@@ -1,0 +1,96 @@
+"""Training presets and ``--set key=value`` overrides (one place for the run configurations)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+from acdzero_jax.networks import NETWORK_PRESETS, NetworkConfig
+from acdzero_jax.search import SearchConfig
+from acdzero_jax.train import TrainConfig
+
+# Presets. "smoke": a minute (mostly compilation); "demo": about 10 minutes on 2 CPU cores, the
+# README's `make train`; "cpu": hours on 2 cores; "paper": the paper's network sizes.
+#
+# The CPU presets search with mctx.gumbel_muzero_policy (16 simulations) rather than the paper's
+# muzero_policy, warm up with PPO for the first 30 % of updates (acting with the actor while the
+# distillation weight ramps from 0 to 0.5) and soften the Gumbel policy target
+# (gumbel_value_scale 0.02): measured on this machine, MuZero's pUCT with 16 simulations over
+# ~100-240 actions puts ~0.9 of the visits on one action and runs 4x slower, and distilling a
+# search over a still-untrained model from the first update collapsed the actor (see the issue
+# notes). `--search muzero --set warmup=0 --set search.gumbel_value_scale=0.1` restores the paper.
+_CPU_SEARCH = SearchConfig(policy="gumbel", gumbel_value_scale=0.02)
+TRAIN_PRESETS: dict[str, TrainConfig] = {
+    "smoke": TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=4, rollout_steps=8, total_env_steps=96,
+                         n_epochs=1, n_minibatches=2, unroll_steps=2),
+    "demo": TrainConfig(net=NETWORK_PRESETS["cpu"], search=_CPU_SEARCH, warmup=0.3, n_envs=8, rollout_steps=32,
+                        total_env_steps=65_536, n_epochs=2, n_minibatches=2, unroll_steps=3),
+    "cpu": TrainConfig(net=NETWORK_PRESETS["cpu"], search=_CPU_SEARCH, warmup=0.3, n_envs=16, rollout_steps=32,
+                       total_env_steps=300_032, n_epochs=2, n_minibatches=4, unroll_steps=3),
+    "paper": TrainConfig(net=NETWORK_PRESETS["paper"], n_envs=32, rollout_steps=64, total_env_steps=10_000_000,
+                         n_epochs=4, n_minibatches=4, unroll_steps=5),
+}
+
+
+def _fields(obj) -> dict[str, Any]:
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+
+
+def flat_keys(cfg=TrainConfig()) -> list[str]:
+    out = []
+    for name, value in _fields(cfg).items():
+        if dataclasses.is_dataclass(value):
+            out += [f"{name}.{k}" for k in _fields(value)]
+        else:
+            out.append(name)
+    return out
+
+
+def _parse(value: str, current: Any, key: str):
+    if isinstance(current, bool):
+        if value.lower() in ("1", "true", "yes", "on"):
+            return True
+        if value.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"--set {key}: expected a boolean, got {value!r}")
+    if current is None:  # optional float (SearchConfig.pb_c_base)
+        return None if value.lower() in ("none", "null") else float(value)
+    try:
+        return type(current)(value)
+    except ValueError as e:
+        raise ValueError(f"--set {key}: cannot parse {value!r} as {type(current).__name__}") from e
+
+
+def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
+    """Apply ``key=value`` strings (nested keys like ``net.hidden=64``, ``search.policy=gumbel``)."""
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        key = key.strip()
+        if key not in flat_keys(cfg):
+            raise ValueError(f"unknown config key {key!r}; valid keys: {', '.join(flat_keys(cfg))}")
+        if "." in key:
+            outer, inner = key.split(".", 1)
+            sub = getattr(cfg, outer)
+            cfg = dataclasses.replace(cfg, **{outer: dataclasses.replace(sub, **{inner: _parse(value, getattr(sub, inner), key)})})
+        else:
+            cfg = dataclasses.replace(cfg, **{key: _parse(value, getattr(cfg, key), key)})
+    return cfg
+
+
+def to_dict(cfg: TrainConfig) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def from_dict(d: dict) -> TrainConfig:
+    d = dict(d)
+    unknown = set(d) - {f.name for f in dataclasses.fields(TrainConfig)}
+    if unknown:
+        raise ValueError(f"config has unknown keys {sorted(unknown)}")
+    from acdzero_jax.dqn import DQNConfig
+
+    net = NetworkConfig(**d.pop("net", {}))
+    search = SearchConfig(**d.pop("search", {}))
+    dqn = DQNConfig(**d.pop("dqn", {}))
+    return TrainConfig(net=net, search=search, dqn=dqn, **d)

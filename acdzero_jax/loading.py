@@ -1,0 +1,59 @@
+"""Turn a run folder (or a reference policy name) into an acting function for evaluation."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+
+from acdzero_jax import checkpoint as ckpt
+
+
+def load_run_config(run_dir: str | Path):
+    from acdzero_jax.config import from_dict
+
+    p = Path(run_dir) / "config.json"
+    if not p.exists():
+        raise ckpt.CheckpointError(f"{run_dir} is not a run folder (no config.json)")
+    try:
+        meta = json.loads(p.read_text())
+        return from_dict(meta["train"]), meta
+    except (KeyError, TypeError, ValueError) as e:
+        raise ckpt.CheckpointError(f"{p}: not a valid run config ({e})") from e
+
+
+def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None = None):
+    """``(act(obs, key) -> (flat actions int32[5], messages bool[5, 8]), info)`` for one environment.
+
+    ``search=True`` runs the MCTS at evaluation temperature (ACDZero only); otherwise the
+    distilled actor acts greedily (the paper's deployment mode).
+    """
+    cfg, meta = load_run_config(run_dir)
+    if expect_algo and cfg.algo != expect_algo:
+        raise ckpt.CheckpointError(f"{run_dir}: checkpoint is algo {cfg.algo!r}, expected {expect_algo!r}")
+    if cfg.algo == "dqn_flat":
+        from acdzero_jax.dqn import QNet, dqn_policy
+        import jax.numpy as jnp
+        from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZE
+
+        net = QNet(cfg.dqn.hidden)
+        tmpl = jax.vmap(lambda k: net.init(k, jnp.zeros(FLAT_SIZE)))(jax.random.split(jax.random.key(0), 5))
+        params, info = ckpt.load_policy(run_dir, tmpl, expect={"algo": cfg.algo})
+        if search:
+            raise ValueError("--search needs an ACDZero checkpoint (this one is dqn_flat)")
+        return dqn_policy(cfg, params), {**info, "config": meta}
+    from acdzero_jax.agent import ACDZeroAgents
+    from acdzero_jax.networks import make_networks
+
+    nets = make_networks(cfg.net)
+    tmpl = jax.vmap(nets.init)(jax.random.split(jax.random.key(0), 5))
+    params, info = ckpt.load_policy(run_dir, tmpl, expect={"algo": cfg.algo})
+    if search and not cfg.uses_search:
+        raise ValueError(f"--search needs an ACDZero checkpoint trained with search (this one: {cfg.algo} "
+                         f"{cfg.ablate}); its dynamics model is not trained for planning")
+    agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages)
+
+    def act(obs, key):
+        return agents.act(params, obs, key, search=search)
+
+    return act, {**info, "config": meta}

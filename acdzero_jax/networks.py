@@ -1,0 +1,375 @@
+"""ACDZero's networks: representation ``h``, dynamics ``g`` + reward ``R``, prediction ``f``.
+
+An agent's networks are handed to search and training as an :class:`AgentNetworks` -- a frozen
+bundle of pure functions with documented signatures -- so a fork can swap any of them without
+touching ``search.py`` or ``train.py``:
+
+* ``represent(params, obs) -> Root(latent f32[L], keys f32[A, K])``: ``obs`` is one agent's graph
+  (``jraph.GraphsTuple`` from ``obs_graph``) or flat vector (``obs_flat``), as ``observation``
+  says. ``keys`` holds one embedding per graph-edit action (its target host node or Block/Allow
+  edge; zero for Monitor/Sleep): the action set follows the graph.
+* ``predict(params, latent, keys) -> (logits f32[A], value f32[])``: policy prior (before masking)
+  and value, in scaled reward units.
+* ``dynamics(params, latent, keys, action) -> (next_latent f32[L], reward f32[])``: the action is
+  projected to an embedding (verb embedding + projected target key), a GRU cell advances the
+  latent state, the reward head ``R(s, a)`` predicts the (scaled) reward of the decision.
+
+The actor ``pi_theta`` used by PPO and at deployment is ``predict(represent(obs))`` -- the root
+prior -- and the critic is its value: actor, critic and search share ``h`` (one representation
+learnt by all losses; the distillation loss makes the actor imitate the search).
+
+Representations provided (``NetworkConfig.representation``):
+
+* ``"gnn"`` (default): the paper's two-stage hierarchical GNN over the typed graph -- port and
+  file nodes are pooled into their host (intra-entity), hosts are pooled into their subnet, subnet
+  nodes exchange messages along the wiring and Block/Allow edges, and the subnet context flows
+  back to the hosts. Aggregations are masked sums/means/maxes over the graph's edges
+  (``jraph.segment_sum``/``segment_max``), so the embedding is invariant to permutations of hosts
+  and works for any number of existing hosts.
+* ``"gcn"``: a plain graph convolution (two rounds of degree-normalised neighbourhood averaging
+  over all edges), the "GCN" baseline architecture.
+* ``"mlp"``: an MLP over the flat BlueFlatWrapper vector, with a learnt key per action.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import jraph
+import numpy as np
+
+from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import obs_graph as G
+from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZE
+
+Params = Any
+N_ACTIONS = G.N_GRAPH_ACTIONS
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Network sizes (one place for them). Presets in :data:`NETWORK_PRESETS`."""
+
+    representation: str = "gnn"  # "gnn" | "gcn" | "mlp"
+    hidden: int = 64  # width of the GNN / MLP layers
+    latent: int = 64  # latent state s (GRU state of the dynamics)
+    key: int = 32  # action-target key / action embedding size
+    subnet_rounds: int = 2  # message-passing rounds between subnet nodes
+    head_hidden: int = 64  # value / reward heads
+
+    def __post_init__(self):
+        if self.representation not in ("gnn", "gcn", "mlp"):
+            raise ValueError(f"NetworkConfig.representation must be 'gnn', 'gcn' or 'mlp', got {self.representation!r}")
+        for name in ("hidden", "latent", "key", "head_hidden"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"NetworkConfig.{name} must be >= 1")
+
+
+NETWORK_PRESETS = {
+    "smoke": NetworkConfig(hidden=16, latent=16, key=8, head_hidden=16, subnet_rounds=1),
+    "cpu": NetworkConfig(hidden=32, latent=32, key=16, head_hidden=32, subnet_rounds=2),
+    "paper": NetworkConfig(hidden=256, latent=128, key=128, head_hidden=256, subnet_rounds=2),
+}
+
+
+class Root(NamedTuple):
+    latent: jax.Array  # f32[L]
+    keys: jax.Array  # f32[A, K]
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentNetworks:
+    """The swappable network functions of one agent (see the module docstring)."""
+
+    observation: str  # "graph" | "flat"
+    init: Callable[[jax.Array], Params]
+    represent: Callable[[Params, Any], Root]
+    predict: Callable[[Params, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
+    dynamics: Callable[[Params, jax.Array, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
+    config: NetworkConfig | None = None
+
+
+# ---------------------------------------------------------------------------------------------
+# Static action-layout tables (which key each graph action reads)
+# ---------------------------------------------------------------------------------------------
+_ACTION_VERB = jnp.asarray(G.GRAPH_ACTION_VERB)
+# index into [host keys (48) | pair keys (24) | zero key]
+_ACTION_KEY_SRC = jnp.asarray(np.where(G.GRAPH_ACTION_HOST >= 0, G.GRAPH_ACTION_HOST,
+                                       np.where(G.GRAPH_ACTION_PAIR >= 0, G.N_HOST + G.GRAPH_ACTION_PAIR,
+                                                G.N_HOST + G.N_PAIRS)))
+
+
+def _action_keys(host_keys, pair_keys):
+    table = jnp.concatenate([host_keys, pair_keys, jnp.zeros((1, host_keys.shape[-1]), host_keys.dtype)], 0)
+    return table[_ACTION_KEY_SRC]
+
+
+def _masked_mean(x, mask, axis=0):
+    m = mask.astype(x.dtype)[..., None]
+    return (x * m).sum(axis) / jnp.maximum(m.sum(axis), 1.0)
+
+
+def _masked_max(x, mask, axis=0):
+    return jnp.where(mask[..., None], x, -1e9).max(axis) * mask.any(axis)[..., None]
+
+
+class MLP(nn.Module):
+    sizes: tuple[int, ...]
+    activate_last: bool = False
+
+    @nn.compact
+    def __call__(self, x):
+        for i, s in enumerate(self.sizes):
+            x = nn.Dense(s)(x)
+            if i < len(self.sizes) - 1 or self.activate_last:
+                x = nn.relu(x)
+        return x
+
+
+# ---------------------------------------------------------------------------------------------
+# Representations
+# ---------------------------------------------------------------------------------------------
+def typed_inputs(graph):
+    """Per-host and per-subnet input features, with ports and files pooled into their host.
+
+    The builder puts each host's 6 port nodes and 2 file nodes in consecutive node slots (the
+    port->host / file->host edges of ``obs_graph`` connect exactly those), so summing the port
+    nodes' one-hot(port) (x) [present, features] over each host's ports -- a sum over its incoming
+    port edges with a fixed linear message -- is a reshape. The result is invariant to the order of
+    a host's ports and of the hosts themselves (tested against ``jraph.segment_sum`` over the edges).
+    Returns ``(host_in f32[48, Fh], subnet_in f32[9, Fs])``.
+    """
+    n = graph.nodes
+    x, mask, kind = n["x"].astype(jnp.float32), n["mask"].astype(jnp.float32), n["kind"]
+    host_x = x[: G.N_HOST] * mask[: G.N_HOST, None]
+    host_kind = jax.nn.one_hot(kind[: G.N_HOST], G.KIND_SIZES[G.T_HOST]) * mask[: G.N_HOST, None]
+    pm = mask[G.PORT0:G.FILE0].reshape(G.N_HOST, G.PORTS_PER_HOST, 1)
+    ports = jnp.concatenate([pm, x[G.PORT0:G.FILE0, :5].reshape(G.N_HOST, G.PORTS_PER_HOST, 5) * pm], -1)
+    files = mask[G.FILE0:].reshape(G.N_HOST, G.FILES_PER_HOST)
+    host_in = jnp.concatenate([host_kind, host_x, ports.reshape(G.N_HOST, -1), files], -1)
+    sub_x = x[G.SUBNET0:G.PORT0]
+    subnet_in = jnp.concatenate([jax.nn.one_hot(kind[G.SUBNET0:G.PORT0], G.N_SUBNET), sub_x], -1)
+    return host_in, subnet_in
+
+
+def _pool(values, graph, edge_type: str, src0: int, dst0: int, n_dst: int, reduce: str = "sum"):
+    """Aggregate sender values into receivers over the masked edges of one type.
+
+    The fixed graph layout puts each edge type in a contiguous range (``obs_graph.EDGE_RANGES``);
+    ``values`` holds the sender nodes starting at node index ``src0`` and the result the
+    ``n_dst`` receivers starting at ``dst0``.
+    """
+    lo, hi = G.EDGE_RANGES[edge_type]
+    snd, rcv = graph.senders[lo:hi] - src0, graph.receivers[lo:hi] - dst0
+    ok = graph.edges["mask"][lo:hi]
+    msg = values[snd] * ok[:, None]
+    total = jraph.segment_sum(msg, rcv, n_dst)
+    if reduce == "sum":
+        return total
+    count = jraph.segment_sum(ok.astype(values.dtype), rcv, n_dst)[:, None]
+    if reduce == "mean":
+        return total / jnp.maximum(count, 1.0)
+    mx = jraph.segment_max(jnp.where(ok[:, None], values[snd], -1e9), rcv, n_dst)
+    return jnp.where(count > 0, mx, 0.0)
+
+
+def _pair_edges(graph):
+    lo, hi = G.EDGE_RANGES["pair"]
+    return (graph.senders[lo:hi] - G.SUBNET0, graph.receivers[lo:hi] - G.SUBNET0, graph.edges["mask"][lo:hi],
+            graph.edges["x"][lo:hi].astype(jnp.float32))
+
+
+class HierarchicalGNN(nn.Module):
+    """Two-stage hierarchical aggregation (paper §III.B): ports/files -> hosts -> subnets."""
+
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, graph) -> Root:
+        H, cfg = self.cfg.hidden, self.cfg
+        host_mask = graph.nodes["mask"][: G.N_HOST]
+        host_in, subnet_in = typed_inputs(graph)
+        # Stage 1 (intra-entity): each host with its pooled ports and files.
+        hosts = MLP((H, H), activate_last=True)(host_in)  # absent hosts are masked by every pooling below
+        # Stage 2 (inter-subnet): hosts pooled (mean and max) into their subnet ...
+        h_mean = _pool(hosts, graph, "host->subnet", 0, G.SUBNET0, G.N_SUBNET, "mean")
+        h_max = _pool(hosts, graph, "host->subnet", 0, G.SUBNET0, G.N_SUBNET, "max")
+        sub = MLP((H, H), activate_last=True)(jnp.concatenate([subnet_in, h_mean, h_max], -1))
+        # ... message passing between subnets along the wiring and the Block/Allow pair edges ...
+        p_snd, p_rcv, p_ok, pair_feat = _pair_edges(graph)
+        for _ in range(cfg.subnet_rounds):
+            wired = _pool(sub, graph, "subnet-subnet", G.SUBNET0, G.SUBNET0, G.N_SUBNET, "mean")
+            pmsg = nn.Dense(H)(jnp.concatenate([sub[p_snd], pair_feat], -1)) * p_ok[:, None]
+            paired = jraph.segment_sum(pmsg, p_rcv, G.N_SUBNET)
+            sub = MLP((H, H), activate_last=True)(jnp.concatenate([sub, wired, paired], -1))
+        # ... and the subnet context flows back to the hosts.
+        ctx = _pool(sub, graph, "subnet->host", G.SUBNET0, 0, G.N_HOST)
+        hosts = MLP((H, H), activate_last=True)(jnp.concatenate([hosts, ctx], -1))
+
+        pooled = jnp.concatenate([_masked_mean(hosts, host_mask), _masked_max(hosts, host_mask), sub.mean(0),
+                                  graph.globals.reshape(-1)], -1)
+        latent = MLP((H, cfg.latent))(pooled)
+        host_keys = nn.Dense(cfg.key)(hosts)
+        pair_keys = nn.Dense(cfg.key)(nn.relu(nn.Dense(H)(jnp.concatenate([sub[p_snd], sub[p_rcv], pair_feat], -1))))
+        return Root(latent, _action_keys(host_keys, pair_keys))
+
+
+class PlainGCN(nn.Module):
+    """The "GCN" baseline: degree-normalised graph convolution over the host/subnet graph.
+
+    No typed stages: host (with its pooled ports/files) and subnet nodes share one embedding
+    space and every round averages over all neighbours (host<->subnet and subnet<->subnet edges).
+    """
+
+    cfg: NetworkConfig
+    rounds: int = 2
+
+    @nn.compact
+    def __call__(self, graph) -> Root:
+        H, cfg = self.cfg.hidden, self.cfg
+        host_mask = graph.nodes["mask"][: G.N_HOST]
+        host_in, subnet_in = typed_inputs(graph)
+        x = jnp.concatenate([nn.Dense(H)(host_in) * host_mask[:, None], nn.Dense(H)(subnet_in)], 0)  # [57, H]
+        lo, hi = G.EDGE_RANGES["host->subnet"][0], G.EDGE_RANGES["subnet-subnet"][1]
+        snd, rcv = graph.senders[lo:hi], graph.receivers[lo:hi]
+        ok = graph.edges["mask"][lo:hi].astype(jnp.float32)[:, None]
+        n = G.N_HOST + G.N_SUBNET
+        deg = jraph.segment_sum(ok[:, 0], rcv, n) + 1.0
+        node_mask = jnp.concatenate([host_mask, jnp.ones(G.N_SUBNET, bool)])[:, None]
+        for _ in range(self.rounds):
+            msg = jraph.segment_sum(nn.relu(x)[snd] * ok, rcv, n)
+            x = nn.Dense(H)((nn.relu(x) + msg) / deg[:, None]) * node_mask
+        x = nn.relu(x)
+        hosts, sub = x[: G.N_HOST], x[G.N_HOST:]
+        pooled = jnp.concatenate([_masked_mean(hosts, host_mask), sub.mean(0), graph.globals.reshape(-1)], -1)
+        latent = MLP((H, cfg.latent))(pooled)
+        p_snd, p_rcv, _, pair_feat = _pair_edges(graph)
+        pair_keys = nn.Dense(cfg.key)(jnp.concatenate([sub[p_snd], sub[p_rcv], pair_feat], -1))
+        return Root(latent, _action_keys(nn.Dense(cfg.key)(hosts), pair_keys))
+
+
+class FlatMLP(nn.Module):
+    """MLP over the flat vector; each action has a learnt key (a linear policy head)."""
+
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, flat) -> Root:
+        latent = MLP((self.cfg.hidden, self.cfg.hidden, self.cfg.latent))(flat.astype(jnp.float32))
+        keys = self.param("action_keys", nn.initializers.normal(0.1), (N_ACTIONS, self.cfg.key))
+        return Root(latent, keys)
+
+
+# ---------------------------------------------------------------------------------------------
+# Dynamics and prediction
+# ---------------------------------------------------------------------------------------------
+class ActionEmbedding(nn.Module):
+    """Fixed-size action embedding: verb embedding + projection of the target's key."""
+
+    size: int
+
+    @nn.compact
+    def __call__(self, keys, action):
+        verb = nn.Embed(C.N_BLUE_VERBS, self.size)(_ACTION_VERB[action])
+        return verb + nn.Dense(self.size, use_bias=False)(keys[action])
+
+
+class Dynamics(nn.Module):
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, latent, keys, action):
+        a = ActionEmbedding(self.cfg.key)(keys, action)
+        nxt, _ = nn.GRUCell(self.cfg.latent)(latent, a)
+        reward = MLP((self.cfg.head_hidden, 1))(jnp.concatenate([latent, a], -1))[0]
+        return nxt, reward
+
+
+class Prediction(nn.Module):
+    """Policy logits scored per action target (bilinear in latent and key) and a value."""
+
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, latent, keys):
+        K = keys.shape[-1]
+        query = nn.Dense(C.N_BLUE_VERBS * K)(latent).reshape(C.N_BLUE_VERBS, K)
+        bias = nn.Dense(C.N_BLUE_VERBS)(latent)
+        verb = _ACTION_VERB
+        logits = (query[verb] * keys).sum(-1) / jnp.sqrt(K) + bias[verb]
+        value = MLP((self.cfg.head_hidden, 1))(latent)[0]
+        return logits, value
+
+
+class ACDZeroNet(nn.Module):
+    """Container so one parameter pytree holds h, g, R and f."""
+
+    cfg: NetworkConfig
+
+    def setup(self):
+        rep = {"gnn": HierarchicalGNN, "gcn": PlainGCN, "mlp": FlatMLP}[self.cfg.representation]
+        self.representation = rep(self.cfg)
+        self.dynamics_net = Dynamics(self.cfg)
+        self.prediction = Prediction(self.cfg)
+
+    def __call__(self, obs):  # used for init: touches every submodule
+        root = self.representation(obs)
+        logits, value = self.prediction(root.latent, root.keys)
+        nxt, reward = self.dynamics_net(root.latent, root.keys, jnp.int32(0))
+        return logits, value, nxt, reward
+
+    def represent(self, obs):
+        return self.representation(obs)
+
+    def predict(self, latent, keys):
+        return self.prediction(latent, keys)
+
+    def dynamics(self, latent, keys, action):
+        return self.dynamics_net(latent, keys, action)
+
+
+def example_observation(kind: str):
+    """A single-agent observation of the given kind (for ``init``)."""
+    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.envs.cc4.obs_flat import flat_observation
+
+    _, ts = CC4Env().reset(jax.random.key(0))
+    if kind == "flat":
+        return flat_observation(ts.observation)[0]
+    return jax.tree.map(lambda x: x[0], G.graph_observation(ts.observation))
+
+
+def make_networks(cfg: NetworkConfig) -> AgentNetworks:
+    """The default ACDZero networks for a config (any representation)."""
+    net = ACDZeroNet(cfg)
+    kind = "flat" if cfg.representation == "mlp" else "graph"
+    example = example_observation(kind)
+
+    def init(key):
+        return net.init(key, example)
+
+    return AgentNetworks(
+        observation=kind,
+        init=init,
+        represent=lambda p, obs: net.apply(p, obs, method=ACDZeroNet.represent),
+        predict=lambda p, latent, keys: net.apply(p, latent, keys, method=ACDZeroNet.predict),
+        dynamics=lambda p, latent, keys, a: net.apply(p, latent, keys, a, method=ACDZeroNet.dynamics),
+        config=cfg,
+    )
+
+
+def agent_observations(obs, kind: str):
+    """Per-agent observations ``[5, ...]`` of the requested kind from a BlueObservation."""
+    from acdzero_jax.envs.cc4.obs_flat import flat_observation
+
+    if kind == "flat":
+        return flat_observation(obs).astype(jnp.float32)
+    if kind == "graph":
+        return G.graph_observation(obs)
+    raise ValueError(f"unknown observation kind {kind!r} (expected 'graph' or 'flat')")
+
+
+assert FLAT_SIZE == 210

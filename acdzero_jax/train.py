@@ -1,0 +1,417 @@
+"""ACDZero training (paper §III.C) in the PureJaxRL style: ``make_train(config) -> train(key)``.
+
+One update = a rollout of ``rollout_steps`` steps of ``n_envs`` environments (``lax.scan`` over
+time, ``vmap`` over environments, search for all 5 agents every step), then ``n_epochs`` x
+``n_minibatches`` optax steps of the fused loss, ``vmap``-ped over the 5 agents whose parameters
+(and optimiser states) are stacked on a leading axis:
+
+    L = L_PPO + distill_coef * KL(pi_mcts || pi_theta) + value_coef * L_value
+
+* ``L_PPO``: clipped surrogate (eps 0.2) on the actor ``pi_theta`` (the root prior), with ratio
+  ``pi_theta(a) / pi_theta_old(a)`` and semi-MDP GAE advantages (gamma 0.99, lambda 0.95). When
+  searching, ``a`` is drawn from the search policy, not from ``pi_theta_old``: the ratio is still
+  taken against the actor at collection time (a trust region around the current actor, as
+  MCTS-guided PPO does) rather than against the search's visit distribution, whose collapsed
+  probabilities (often ~0.9 on one action with 16 simulations) would clip nearly every sample.
+* ``KL(pi_mcts || pi_theta)``: distillation of the search policy (visit counts, or the Gumbel
+  policy) into the actor.
+* ``L_value``: squared errors of the critic at the root and, over a ``unroll_steps``-step latent
+  unroll with the actions actually taken, of the value and reward heads (targets: lambda-returns
+  and decision rewards).
+
+Time-extended actions: an agent decides only when idle. Each decision is one transition of a
+semi-MDP: its reward is the discounted sum of the team rewards until the agent's next decision,
+``sum_j gamma^j r_{t+j}``, and it is discounted by ``gamma^k`` for the ``k`` steps it took
+(episode ends cut it). GAE runs over each agent's decision points
+(``A_t = delta_t + gamma^k lambda A_{t+k}``); busy steps carry no loss. All rewards and values are
+in scaled units (``reward_scale`` x the team reward).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from acdzero_jax.agent import ACDZeroAgents
+from acdzero_jax.dqn import DQNConfig
+from acdzero_jax.envs.cc4 import CC4Config, CC4Env
+from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import obs_graph as G
+from acdzero_jax.envs.cc4.obs_flat import flat_observation
+from acdzero_jax.envs.cc4.state import BlueObservation
+from acdzero_jax.envs.cc4.wrappers import VecCC4
+from acdzero_jax.networks import NETWORK_PRESETS, AgentNetworks, NetworkConfig, make_networks
+from acdzero_jax.search import SearchConfig, masked_logits
+
+ALGOS = ("acdzero", "gcn_ppo", "ppo_flat", "dqn_flat")
+ABLATIONS = ("", "no_mcts", "no_distill", "no_dirichlet", "fixed_c1")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Training hyper-parameters (defaults: the ``cpu`` preset's). Presets: ``train_presets``."""
+
+    algo: str = "acdzero"  # acdzero | gcn_ppo (plain GCN + PPO) | ppo_flat (MLP on flat vectors + PPO) | dqn_flat
+    ablate: str = ""  # "" | no_mcts | no_distill | no_dirichlet | fixed_c1 (acdzero only)
+    net: NetworkConfig = NETWORK_PRESETS["cpu"]
+    search: SearchConfig = SearchConfig()
+    dqn: DQNConfig = DQNConfig()  # dqn_flat only
+    n_envs: int = 16
+    rollout_steps: int = 32
+    total_env_steps: int = 500_000
+    n_epochs: int = 2
+    n_minibatches: int = 4
+    lr: float = 3e-4
+    max_grad_norm: float = 1.0
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    distill_coef: float = 0.5
+    value_coef: float = 0.5
+    ent_coef: float = 0.03
+    unroll_steps: int = 3
+    reward_scale: float = 0.01
+    value_loss: str = "huber"  # huber (delta 1, in scaled units) | mse
+    act_with: str = "search"  # search (the paper) | actor: the search only provides distillation targets
+    warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
+    messages: str = "summary"  # summary | none
+
+    def __post_init__(self):
+        if self.algo not in ALGOS:
+            raise ValueError(f"TrainConfig.algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.ablate not in ABLATIONS:
+            raise ValueError(f"TrainConfig.ablate must be one of {ABLATIONS}, got {self.ablate!r}")
+        if self.ablate and self.algo != "acdzero":
+            raise ValueError(f"ablations apply to algo 'acdzero' only (got algo {self.algo!r})")
+        if self.n_envs % self.n_minibatches:
+            raise ValueError(f"n_envs ({self.n_envs}) must be divisible by n_minibatches ({self.n_minibatches})")
+        for name in ("n_envs", "rollout_steps", "n_epochs", "n_minibatches", "total_env_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1")
+        if self.unroll_steps < 0:
+            raise ValueError("TrainConfig.unroll_steps must be >= 0")
+        if self.act_with not in ("search", "actor"):
+            raise ValueError(f"TrainConfig.act_with must be 'search' or 'actor', got {self.act_with!r}")
+        if not 0.0 <= self.warmup < 1.0:
+            raise ValueError(f"TrainConfig.warmup must be in [0, 1), got {self.warmup}")
+        if self.value_loss not in ("huber", "mse"):
+            raise ValueError(f"TrainConfig.value_loss must be 'huber' or 'mse', got {self.value_loss!r}")
+
+    @property
+    def uses_search(self) -> bool:
+        return self.algo == "acdzero" and self.ablate != "no_mcts"
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.n_envs * self.rollout_steps
+
+    @property
+    def n_updates(self) -> int:
+        return max(1, self.total_env_steps // self.steps_per_update)
+
+    def resolved(self) -> "TrainConfig":
+        """Apply the algorithm's and ablation's implications (idempotent)."""
+        cfg = self
+        rep = {"acdzero": "gnn", "gcn_ppo": "gcn", "ppo_flat": "mlp", "dqn_flat": "mlp"}[cfg.algo]
+        if cfg.net.representation != rep and cfg.algo != "acdzero":
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, representation=rep))
+        if cfg.ablate == "no_distill" or not cfg.uses_search:
+            cfg = dataclasses.replace(cfg, distill_coef=0.0)
+        if cfg.ablate == "no_dirichlet":
+            cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, dirichlet_fraction=0.0))
+        if cfg.ablate == "fixed_c1":
+            cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, pb_c_base=None))
+        return cfg
+
+
+class Transition(NamedTuple):
+    obs: BlueObservation  # [E]
+    action: jax.Array  # int32[E, 5] graph action
+    decision: jax.Array  # bool[E, 5]
+    valid: jax.Array  # bool[E, 5, A]
+    logp: jax.Array  # f32[E, 5]: log pi_theta_old(action) at collection time
+    pi: jax.Array  # f32[E, 5, A]: search policy
+    value: jax.Array  # f32[E, 5]
+    reward: jax.Array  # f32[E]: team reward (raw)
+    done: jax.Array  # bool[E]: episode ended at this step
+
+
+@struct.dataclass
+class RunnerState:
+    params: Any  # stacked over 5 agents
+    opt_state: Any
+    env_state: Any
+    timestep: Any
+    key: jax.Array
+    update: jax.Array  # int32[]
+    env_steps: jax.Array  # int32[]
+    ep_score: jax.Array  # f32[E]: running official score of the current episodes
+
+
+# ---------------------------------------------------------------------------------------------
+# Returns over decision points
+# ---------------------------------------------------------------------------------------------
+def semi_mdp_gae(reward, done, decision, value, last_value, gamma, lam):
+    """Per-agent semi-MDP GAE over decision points.
+
+    ``reward`` [T, E] (scaled), ``done`` [T, E], ``decision`` / ``value`` [T, E, 5], ``last_value``
+    [E, 5]. Returns ``(advantage, target, option_reward, next_decision)``, each [T, E, 5]:
+    at a decision ``t``, ``option_reward`` is the discounted reward until the agent's next decision
+    (``G_t``) and ``next_decision`` the index of that decision (``T`` if outside the rollout or
+    after the episode's end).
+    """
+    T = reward.shape[0]
+    r = jnp.broadcast_to(reward[..., None], decision.shape)
+    d = jnp.broadcast_to(done[..., None], decision.shape)
+
+    def step(carry, x):
+        g_next, gam_next, nv, na, nidx, dec_next, v_next, a_next = carry
+        r_t, d_t, dec_t, v_t, t = x
+        alive = ~d_t
+        g = r_t + gamma * jnp.where(alive & ~dec_next, g_next, 0.0)
+        gam = gamma * jnp.where(alive, jnp.where(dec_next, 1.0, gam_next), 0.0)
+        nv = jnp.where(dec_next, v_next, nv)
+        na = jnp.where(dec_next, a_next, na)
+        nidx = jnp.where(alive, jnp.where(dec_next, t + 1, nidx), T)
+        adv = g + gam * nv - v_t + lam * gam * na
+        adv = jnp.where(dec_t, adv, 0.0)
+        return (g, gam, nv, na, nidx, dec_t, v_t, adv), (adv, g, nidx)
+
+    zero = jnp.zeros_like(last_value)
+    init = (zero, jnp.ones_like(last_value), last_value, zero, jnp.full(last_value.shape, T, jnp.int32),
+            jnp.ones(last_value.shape, bool), last_value, zero)
+    _, (adv, g, nidx) = jax.lax.scan(step, init, (r, d, decision, value, jnp.arange(T)), reverse=True)
+    return adv, adv + value, g, nidx
+
+
+def unroll_targets(action, option_reward, target, next_decision, decision, k_steps):
+    """Chains of the next ``k_steps`` decisions for the latent unroll ([T, E, 5] inputs).
+
+    Returns arrays ``[K, T, E, 5]``: the action taken at decision ``k-1`` of the chain, the reward
+    target of that decision, the value target at decision ``k`` and whether decision ``k`` exists.
+    """
+    T = action.shape[0]
+    e_idx = jnp.arange(action.shape[1])[None, :, None]
+    a_idx = jnp.arange(action.shape[2])[None, None, :]
+
+    def take(x, idx):
+        return x[jnp.minimum(idx, T - 1), e_idx, a_idx]
+
+    idx = jnp.broadcast_to(jnp.arange(T)[:, None, None], action.shape)
+    ok = decision
+    acts, rews, vals, oks = [], [], [], []
+    for _ in range(k_steps):
+        acts.append(take(action, idx))
+        rews.append(take(option_reward, idx))
+        nxt = take(next_decision, idx)
+        ok = ok & (nxt < T)
+        vals.append(take(target, nxt))
+        oks.append(ok)
+        idx = nxt
+    if not k_steps:
+        z = jnp.zeros((0,) + action.shape)
+        return z.astype(jnp.int32), z, z, z.astype(bool)
+    return jnp.stack(acts), jnp.stack(rews), jnp.stack(vals), jnp.stack(oks)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loss pieces (per agent; ``w`` weights decision points)
+# ---------------------------------------------------------------------------------------------
+def ppo_clip_loss(logp, logp_old, adv, w, eps):
+    """Clipped surrogate, averaged over decisions: -E[min(r A, clip(r, 1-eps, 1+eps) A)]."""
+    ratio = jnp.exp(logp - logp_old)
+    pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - eps, 1 + eps) * adv)
+    return (pg * w).sum() / jnp.maximum(w.sum(), 1.0)
+
+
+def distill_kl(pi, logp_all, w):
+    """KL(pi || exp(logp_all)) per decision, averaged (terms with pi = 0 vanish)."""
+    kl = jnp.where(pi > 0, pi * (jnp.log(jnp.maximum(pi, 1e-30)) - logp_all), 0.0).sum(-1)
+    return (kl * w).sum() / jnp.maximum(w.sum(), 1.0)
+
+
+def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks):
+    """``loss_fn(params, agent, minibatch) -> (loss, info)`` for one agent (vmapped by the update).
+
+    ``minibatch`` = (obs [M], action, decision, valid, logp_old, pi, advantage, value target,
+    unroll actions / rewards / values / valid [K, M], distillation weight scale []) -- see ``update``.
+    """
+    K = cfg.unroll_steps
+
+    def view(obs, agent):
+        if nets.observation == "graph":
+            return G.agent_graph(obs, agent)
+        return flat_observation(obs)[agent].astype(jnp.float32)
+
+    def err(x):
+        return optax.huber_loss(x, delta=1.0) if cfg.value_loss == "huber" else 0.5 * x ** 2
+
+    def loss_fn(params, agent, mb):
+        obs, a, dec, valid, logp_b, pi, adv, tgt, u_act, u_rew, u_val, u_ok, distill_scale = mb
+        views = jax.vmap(view, in_axes=(0, None))(obs, agent)
+        root = jax.vmap(nets.represent, in_axes=(None, 0))(params, views)
+        logits, value = jax.vmap(nets.predict, in_axes=(None, 0, 0))(params, root.latent, root.keys)
+        logp_all = jax.nn.log_softmax(masked_logits(logits, valid), -1)
+        logp = jnp.take_along_axis(logp_all, a[:, None], -1)[:, 0]
+        w = dec.astype(jnp.float32)
+        n = jnp.maximum(w.sum(), 1.0)
+        l_ppo = ppo_clip_loss(logp, logp_b, adv, w, cfg.clip_eps)
+        p_all = jnp.exp(logp_all)
+        entropy = (-(jnp.where(valid, p_all * logp_all, 0.0)).sum(-1) * w).sum() / n
+        l_kl = distill_kl(pi, logp_all, w)
+        l_v = (err(value - tgt) * w).sum() / n
+        latent = root.latent
+        l_r = l_vk = 0.0
+        for k in range(K):
+            latent, r_pred = jax.vmap(nets.dynamics, in_axes=(None, 0, 0, 0))(params, latent, root.keys, u_act[k])
+            _, v_pred = jax.vmap(nets.predict, in_axes=(None, 0, 0))(params, latent, root.keys)
+            # the reward of chain decision k exists if the chain reached it; its value needs decision k+1
+            wk_r = w if k == 0 else (w * u_ok[k - 1])
+            l_r = l_r + (err(r_pred - u_rew[k]) * wk_r).sum() / n
+            l_vk = l_vk + (err(v_pred - u_val[k]) * w * u_ok[k]).sum() / n
+        l_value = (l_v + l_vk + l_r) / (1 + K)
+        loss = l_ppo + distill_scale * cfg.distill_coef * l_kl + cfg.value_coef * l_value - cfg.ent_coef * entropy
+        ratio = jnp.exp(logp - logp_b)
+        clipped = (jnp.abs(ratio - 1) > cfg.clip_eps).astype(jnp.float32)
+        return loss, {"loss": loss, "ppo": l_ppo, "kl_distill": l_kl, "value": l_v, "value_unroll": l_vk,
+                      "reward_unroll": l_r, "entropy": entropy, "clip_frac": (clipped * w).sum() / n,
+                      "approx_kl": ((logp_b - logp) * w).sum() / n}
+
+    return loss_fn
+
+
+# ---------------------------------------------------------------------------------------------
+# make_train
+# ---------------------------------------------------------------------------------------------
+def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: CC4Env | None = None):
+    """Returns ``(init, update, train)`` (and exposes ``collect``/``optimise``/``loss_fn`` on ``train``):
+
+    * ``init(key) -> RunnerState``;
+    * ``update(runner) -> (runner, metrics)`` -- one rollout + optimisation, jit-compiled once;
+    * ``train(key, n_updates) -> (runner, metrics)`` -- ``lax.scan`` of updates (PureJaxRL style).
+    ``networks`` overrides the default networks of ``config.net`` (swap representations there).
+    """
+    cfg = config.resolved()
+    if cfg.algo == "dqn_flat":
+        raise ValueError("dqn_flat is trained by acdzero_jax.dqn.make_dqn_train, not make_train")
+    nets = networks or make_networks(cfg.net)
+    agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages)
+    vec = VecCC4(env or CC4Env(CC4Config()), cfg.n_envs)
+    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
+    T, E, K = cfg.rollout_steps, cfg.n_envs, cfg.unroll_steps
+
+    def init(key) -> RunnerState:
+        k_params, k_env, k_run = jax.random.split(key, 3)
+        params = jax.vmap(nets.init)(jax.random.split(k_params, C.N_BLUE))
+        opt_state = jax.vmap(tx.init)(params)
+        env_state, ts = vec.reset(k_env)
+        return RunnerState(params=params, opt_state=opt_state, env_state=env_state, timestep=ts, key=k_run,
+                           update=jnp.int32(0), env_steps=jnp.int32(0), ep_score=jnp.zeros(E))
+
+    warm = max(1, int(cfg.warmup * cfg.n_updates))
+
+    def env_step(carry, key):
+        params, env_state, ts, ep_score, done_scores, act_search = carry
+        k_act, k_env = jax.random.split(key)
+        obs = ts.observation
+        d = agents.decide(params, obs, k_act, search=cfg.uses_search, train=True, act_with_search=act_search)
+        env_state, ts2 = vec.step(env_state, d.flat_actions, d.messages, k_env)
+        scored = obs.t < C.SCORED_STEPS
+        ep_score = ep_score + jnp.where(scored, ts2.reward, 0.0)
+        done = ts2.last()
+        done_scores = (done_scores[0] + jnp.where(done, ep_score, 0.0).sum(), done_scores[1] + done.sum())
+        ep_score = jnp.where(done, 0.0, ep_score)
+        tr = Transition(obs=obs, action=d.action, decision=d.decision, valid=d.valid, logp=d.behaviour_logp,
+                        pi=d.search_policy, value=d.value, reward=ts2.reward, done=done)
+        return (params, env_state, ts2, ep_score, done_scores, act_search), tr
+
+    def critic(params, obs):
+        views, valid, _ = agents.views(obs)
+
+        def one(p, v):
+            root = jax.vmap(nets.represent, in_axes=(None, 0))(p, v)
+            return jax.vmap(nets.predict, in_axes=(None, 0, 0))(p, root.latent, root.keys)[1]
+
+        return jax.vmap(one)(params, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), views)).T  # [E, 5]
+
+    loss_fn = make_loss_fn(cfg, nets)  # distill_coef scaled per update by the warm-up (``ramp``)
+    grad_fn = jax.vmap(jax.grad(loss_fn, has_aux=True), in_axes=(0, 0, (None,) + (0,) * 11 + (None,)))
+
+    def collect(runner: RunnerState):
+        """Rollout + returns: ``(runner', batch, stats)``; ``batch`` feeds :func:`optimise`."""
+        key, k_roll = jax.random.split(runner.key)
+        ramp = jnp.minimum(1.0, runner.update.astype(jnp.float32) / warm) if cfg.warmup > 0 else jnp.float32(1.0)
+        act_search = (cfg.act_with == "search") & (ramp >= 1.0)
+        carry = (runner.params, runner.env_state, runner.timestep, runner.ep_score, (jnp.float32(0), jnp.int32(0)),
+                 act_search)
+        (params, env_state, ts, ep_score, (score_sum, n_done), _), traj = jax.lax.scan(
+            env_step, carry, jax.random.split(k_roll, T))
+
+        rew = traj.reward * cfg.reward_scale
+        last_value = critic(params, ts.observation)
+        adv, tgt, opt_r, nxt = semi_mdp_gae(rew, traj.done, traj.decision, traj.value, last_value,
+                                            cfg.gamma, cfg.gae_lambda)
+        u_act, u_rew, u_val, u_ok = unroll_targets(traj.action, opt_r, tgt, nxt, traj.decision, K)
+        dec = traj.decision
+        # advantage normalisation per agent over its decisions in this rollout
+        w = dec.astype(jnp.float32)
+        cnt = jnp.maximum(w.sum((0, 1)), 1.0)
+        mean = (adv * w).sum((0, 1)) / cnt
+        std = jnp.sqrt((((adv - mean) ** 2) * w).sum((0, 1)) / cnt) + 1e-8
+        adv_n = jnp.where(dec, (adv - mean) / std, 0.0)
+        # per-agent fields: [5, T, E, ...]; shared observations [T, E]
+        pa = lambda x: jnp.moveaxis(x, 2, 0)  # noqa: E731  [T, E, 5, ...] -> [5, T, E, ...]
+        pk = lambda x: jnp.moveaxis(x, 3, 0)  # noqa: E731  [K, T, E, 5] -> [5, K, T, E]
+        batch = (traj.obs, pa(traj.action), pa(dec), pa(traj.valid), pa(traj.logp), pa(traj.pi), pa(adv_n),
+                 pa(tgt), pk(u_act), pk(u_rew), pk(u_val), pk(u_ok), ramp)
+        stats = {"episodes": n_done, "score_sum": score_sum, "decisions": dec.sum(), "decision_frac": w.mean(),
+                 "mean_reward": traj.reward.mean(), "value_mean": (traj.value * w).sum() / jnp.maximum(w.sum(), 1)}
+        runner = runner.replace(env_state=env_state, timestep=ts, key=key, env_steps=runner.env_steps + T * E,
+                                ep_score=ep_score)
+        return runner, batch, stats
+
+    def optimise(params, opt_state, batch, key):
+        """``n_epochs`` x ``n_minibatches`` optax steps on a batch (minibatches split the envs)."""
+        data, ramp = batch[:-1], batch[-1]
+
+        def epoch(carry, key):
+            perm = jax.random.permutation(key, E).reshape(cfg.n_minibatches, -1)
+
+            def minibatch(carry, idx):
+                params, opt_state = carry
+                obs = jax.tree.map(lambda x: jnp.take(x, idx, axis=1), data[0])
+                obs = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), obs)
+                # [5, T, Emb, ...] -> [5, M, ...]; unroll fields [5, K, T, Emb] -> [5, K, M]
+                per_agent = [jnp.take(x, idx, axis=2) for x in data[1:8]]
+                per_agent = [x.reshape(x.shape[:1] + (-1,) + x.shape[3:]) for x in per_agent]
+                unroll = [jnp.take(x, idx, axis=3) for x in data[8:]]
+                unroll = [x.reshape(x.shape[:2] + (-1,)) for x in unroll]
+                grads, info = grad_fn(params, jnp.arange(C.N_BLUE), (obs, *per_agent, *unroll, ramp))
+                updates, opt_state = jax.vmap(tx.update)(grads, opt_state, params)
+                params = optax.apply_updates(params, updates)
+                info["grad_norm"] = jax.vmap(optax.tree.norm)(grads)
+                return (params, opt_state), info
+
+            return jax.lax.scan(minibatch, carry, perm)
+
+        (params, opt_state), infos = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, cfg.n_epochs))
+        return params, opt_state, jax.tree.map(lambda x: x.mean(), infos)
+
+    def update(runner: RunnerState):
+        k_opt, k_next = jax.random.split(runner.key)
+        runner, batch, stats = collect(runner.replace(key=k_next))
+        params, opt_state, metrics = optimise(runner.params, runner.opt_state, batch, k_opt)
+        metrics.update(stats)
+        return runner.replace(params=params, opt_state=opt_state, update=runner.update + 1), metrics
+
+    def train(key, n_updates: int | None = None):
+        n = n_updates or cfg.n_updates
+        return jax.lax.scan(lambda r, _: update(r), init(key), None, n)
+
+    train.collect, train.optimise, train.loss_fn, train.grad_fn, train.networks = collect, optimise, loss_fn, grad_fn, nets
+
+    return init, update, train

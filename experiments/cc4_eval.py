@@ -1,0 +1,118 @@
+"""Evaluate a checkpoint (or a reference policy) with the official CC4 protocol.
+
+    python -m experiments.cc4_eval --checkpoint results/checkpoints/cpu-seed0 --episodes 100 --out eval.json
+    python -m experiments.cc4_eval --checkpoint DIR --search          # MCTS at temperature 0.1
+    python -m experiments.cc4_eval --policy sleep --episodes 100      # reference policies
+    python -m experiments.cc4_eval --env cyborg --checkpoint DIR --episodes 10   # on the original CybORG
+
+Reports mean, std, standard error, min/max of the score (sum of the first 498 step rewards per
+episode, fresh topology each episode), its breakdown by type x zone x phase, and the metrics of
+``acdzero_jax.evaluation`` (definitions in the README), as a printed table and JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", help="run folder with config.json and policy.msgpack")
+    src.add_argument("--policy", choices=["sleep", "random", "random_unmasked"], help="a reference policy")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--search", action="store_true", help="act with MCTS (temperature 0.1) instead of the actor")
+    p.add_argument("--red", choices=["fsm"], default="fsm", help="red agents (the FiniteStateRedAgent)")
+    p.add_argument("--env", choices=["jax", "cyborg"], default="jax", help="simulator to evaluate on")
+    p.add_argument("--batch", type=int, default=50, help="episodes in parallel per chunk (jax)")
+    p.add_argument("--expect-algo", default=None, help="fail unless the checkpoint is this algorithm")
+    p.add_argument("--out", default=None, help="write the report here (JSON)")
+    a = p.parse_args(argv)
+    if a.episodes < 1:
+        p.error("--episodes must be >= 1")
+    return a
+
+
+def evaluate_jax(act, episodes: int, seed: int, batch: int) -> dict:
+    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.envs.cc4.rollout import run_episodes_chunked
+    from acdzero_jax.evaluation import breakdown_dict, collect_for_metrics, metrics_from, score_stats
+
+    t0 = time.time()
+    chunks = run_episodes_chunked(CC4Env(), act, seed, episodes, batch, collect=collect_for_metrics,
+                                  log=lambda m: print(m, flush=True))
+    cat = lambda f: np.concatenate([f(c) for c in chunks])  # noqa: E731
+    collected = {key: cat(lambda c: c.collected[key]) for key in chunks[0].collected}
+    report = score_stats(cat(lambda c: c.score))
+    report["breakdown"] = breakdown_dict(cat(lambda c: c.reward_breakdown), cat(lambda c: c.event_breakdown),
+                                         cat(lambda c: c.restore_cost))
+    report["metrics"] = metrics_from(collected)
+    report["wall_seconds"] = time.time() - t0
+    return report
+
+
+def print_report(rep: dict, title: str):
+    m = rep["metrics"]
+    print(f"\n{title}")
+    print(f"score: mean {rep['score_mean']:.1f}  std {rep['score_std']:.1f}  se {rep['score_se']:.1f}  "
+          f"min {rep['score_min']:.0f}  max {rep['score_max']:.0f}  (n={rep['episodes']})")
+    print(f"{'clean hosts':22s} {m['clean_hosts']:.3f}     {'non-escalated':22s} {m['non_escalated']:.3f}")
+    print(f"{'recovery precision':22s} {m['recovery_precision']:.3f}     {'recovery error %':22s} {m['recovery_error']:.1f}")
+    print(f"{'mean TTR (steps)':22s} {m['mean_ttr']:.1f}      {'impacts / episode':22s} {m['impact_count']:.2f}")
+    b = rep["breakdown"]
+    print("reward by type: " + ", ".join(f"{k} {v:.1f}" for k, v in b["by_type"].items())
+          + f", restore cost {b['restore_cost']:.1f}")
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    from acdzero_jax.runtime import enable_compilation_cache
+
+    enable_compilation_cache()
+    from acdzero_jax.checkpoint import CheckpointError
+
+    try:
+        if args.policy:
+            from acdzero_jax.envs.cc4.policies import get_policy
+            from acdzero_jax.envs.cc4.rollout import policy_from_reference
+
+            act, info, title = policy_from_reference(get_policy(args.policy)), {"policy": args.policy}, args.policy
+        else:
+            from acdzero_jax.loading import load_act
+
+            act, info = load_act(args.checkpoint, search=args.search, expect_algo=args.expect_algo)
+            title = f"{args.checkpoint} ({info['algo']}{', search' if args.search else ', actor'})"
+    except (CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"evaluating {title} on {args.env} for {args.episodes} episodes (seed {args.seed})", flush=True)
+    if args.env == "cyborg":
+        from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable, evaluate_cyborg
+
+        try:
+            report = evaluate_cyborg(args, info)
+        except CybORGUnavailable as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    else:
+        report = evaluate_jax(act, args.episodes, args.seed, args.batch)
+    report.update({"env": args.env, "seed": args.seed, "search": args.search, "red": args.red,
+                   "source": args.checkpoint or f"policy:{args.policy}",
+                   "algo": info.get("algo", args.policy), "ablate": info.get("ablate", ""),
+                   "command": "python -m experiments.cc4_eval " + " ".join(sys.argv[1:] if argv is None else argv)})
+    print_report(report, title)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=1))
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,241 @@
+"""Train ACDZero (or a baseline) on the embedded JAX CC4 simulator.
+
+    python -m experiments.cc4_train --preset demo --seed 0 --out runs/demo-seed0
+    python -m experiments.cc4_train --preset cpu --seed 0 --out runs/cpu-seed0 --search gumbel
+    python -m experiments.cc4_train --preset cpu --out runs/cpu-seed0 --resume          # continue exactly
+    python -m experiments.cc4_train --preset smoke --algo ppo_flat --out runs/smoke-ppo --set lr=1e-3
+
+Writes into ``--out``: ``config.json``, ``metrics.jsonl`` (one line per update), checkpoints
+(``checkpoint/``, every ``--checkpoint-every`` updates and at the end), ``policy.msgpack`` for
+``experiments.cc4_eval`` and ``learning_curve.png``. ``--resume`` restores the full training state
+(parameters, optimiser, environments, PRNG key) and continues with results identical to an
+uninterrupted run.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+
+def parse_args(argv=None):
+    from acdzero_jax.config import TRAIN_PRESETS
+    from acdzero_jax.train import ABLATIONS, ALGOS
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--preset", choices=sorted(TRAIN_PRESETS), default="demo")
+    p.add_argument("--algo", choices=ALGOS + ("dqn_flat",), default=None, help="default: the preset's (acdzero)")
+    p.add_argument("--ablate", choices=[a for a in ABLATIONS if a], default=None)
+    p.add_argument("--search", choices=["muzero", "gumbel"], default=None, help="search policy (acdzero)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--total-steps", type=int, default=None, help="total env-steps (overrides the preset)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set lr=1e-3 --set net.hidden=64 (repeatable)")
+    p.add_argument("--checkpoint-every", type=int, default=20, help="updates between checkpoints")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
+    return p.parse_args(argv)
+
+
+def build_config(args):
+    from acdzero_jax.config import TRAIN_PRESETS, apply_overrides
+
+    cfg = TRAIN_PRESETS[args.preset]
+    if args.algo:
+        cfg = dataclasses.replace(cfg, algo=args.algo)
+    if args.ablate:
+        cfg = dataclasses.replace(cfg, ablate=args.ablate)
+    if args.search:
+        cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, policy=args.search))
+    if args.total_steps:
+        cfg = dataclasses.replace(cfg, total_env_steps=args.total_steps)
+    return apply_overrides(cfg, args.overrides)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    from acdzero_jax.runtime import enable_compilation_cache
+
+    enable_compilation_cache()
+    out = Path(args.out)
+    try:
+        cfg, meta_cfg = prepare_run(args, out)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return train_run(cfg, meta_cfg, out, args)
+
+
+def prepare_run(args, out: Path):
+    from acdzero_jax.config import from_dict, to_dict
+
+    cfg_path = out / "config.json"
+    if args.resume:
+        if not cfg_path.exists():
+            raise ValueError(f"--resume: {cfg_path} not found (nothing to resume)")
+        saved = json.loads(cfg_path.read_text())
+        cfg = from_dict(saved["train"])
+        if args.total_steps:
+            cfg = dataclasses.replace(cfg, total_env_steps=args.total_steps)
+        return cfg, saved
+    if (out / "checkpoint").exists():
+        raise ValueError(f"{out} already holds a run; use --resume to continue it or another --out")
+    cfg = build_config(args)
+    if cfg.algo != "dqn_flat":
+        cfg = cfg.resolved()
+    meta = {"preset": args.preset, "seed": args.seed, "train": to_dict(cfg),
+            "command": "python -m experiments.cc4_train " + " ".join(sys.argv[1:])}
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path.write_text(json.dumps(meta, indent=1))
+    return cfg, meta
+
+
+class Logger:
+    """metrics.jsonl writer (truncates lines beyond ``start_update`` on resume) + console/tqdm."""
+
+    def __init__(self, out: Path, start_update: int, total_updates: int, progress: bool):
+        self.path = out / "metrics.jsonl"
+        if self.path.exists():
+            lines = [l for l in self.path.read_text().splitlines() if l.strip()]
+            keep = [l for l in lines if json.loads(l)["update"] <= start_update]
+            self.path.write_text("".join(l + "\n" for l in keep))
+        self.f = self.path.open("a")
+        self.bar = None
+        if progress:
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total_updates, initial=start_update, unit="upd", dynamic_ncols=True)
+            except ImportError:
+                pass
+
+    def log(self, row: dict):
+        self.f.write(json.dumps(row) + "\n")
+        self.f.flush()
+        post = {"steps": row["env_steps"], "eps": row["episodes_total"],
+                "score": "-" if math.isnan(row["score"]) else f"{row['score']:.0f}",
+                "sps": f"{row['env_steps_per_s']:.0f}", "dps": f"{row['decisions_per_s']:.0f}"}
+        if self.bar is not None:
+            self.bar.set_postfix(post, refresh=False)
+            self.bar.update(1)
+        else:
+            print(f"update {row['update']}: " + " ".join(f"{k}={v}" for k, v in post.items()), flush=True)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+        self.f.close()
+
+
+def train_run(cfg, meta_cfg, out: Path, args) -> int:
+    import jax
+    import numpy as np
+
+    from acdzero_jax import checkpoint as ckpt
+    from acdzero_jax.train import make_train
+
+    if cfg.algo == "dqn_flat":
+        from acdzero_jax.dqn import make_dqn_train
+
+        init, update = make_dqn_train(cfg)
+    else:
+        init, update, _ = make_train(cfg)
+    init_j, update_j = jax.jit(init), jax.jit(update)
+    seed = meta_cfg["seed"]
+    runner = init_j(jax.random.key(seed))
+    episodes_total, start = 0, 0
+    if args.resume:
+        try:
+            runner, meta = ckpt.load_state(out, runner)
+        except ckpt.CheckpointError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        start, episodes_total = int(meta["update"]), int(meta["episodes_total"])
+        print(f"resumed {out} at update {start} ({meta['env_steps']} env-steps)")
+    n_updates = cfg.n_updates
+    what = (f"Q-network h{cfg.dqn.hidden}" if cfg.algo == "dqn_flat" else
+            f"{'search ' + cfg.search.policy if cfg.uses_search else 'no search'}, net {cfg.net.representation} "
+            f"h{cfg.net.hidden}")
+    print(f"training {cfg.algo}{'/' + cfg.ablate if cfg.ablate else ''} ({what}) for {n_updates} updates x "
+          f"{cfg.steps_per_update} env-steps -> {out}", flush=True)
+    log = Logger(out, start, n_updates, progress=not args.no_progress)
+    t_start = time.time()
+    compile_s = None
+    u = start
+    try:
+        for u in range(start, n_updates):
+            t0 = time.time()
+            runner, m = update_j(runner)
+            m = jax.device_get(m)
+            dt = time.time() - t0
+            if compile_s is None:
+                compile_s = dt
+            episodes_total += int(m["episodes"])
+            row = {"update": u + 1, "env_steps": int(runner.env_steps), "episodes": int(m["episodes"]),
+                   "episodes_total": episodes_total,
+                   "score": float(m["score_sum"] / m["episodes"]) if m["episodes"] else float("nan"),
+                   "env_steps_per_s": cfg.steps_per_update / dt, "decisions_per_s": float(m["decisions"]) / dt,
+                   "seconds": dt, **{k: float(v) for k, v in m.items() if k not in ("episodes", "score_sum")}}
+            log.log(row)
+            if (u + 1) % args.checkpoint_every == 0 or u + 1 == n_updates:
+                ckpt.save_state(out, runner, {"update": u + 1, "env_steps": int(runner.env_steps),
+                                              "episodes_total": episodes_total})
+    finally:
+        log.close()
+    from acdzero_jax.config import to_dict
+
+    ckpt.save_policy(out, runner.params, {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg),
+                                         "update": u + 1, "env_steps": int(runner.env_steps)})
+    png = plot_learning_curve(out)
+    wall = time.time() - t_start
+    print(f"done: {n_updates - start} updates in {wall:.0f}s (first update incl. compilation {compile_s or 0:.1f}s)")
+    print(f"run folder: {out}  (config.json, metrics.jsonl, checkpoint/, policy.msgpack{', ' + png.name if png else ''})")
+    return 0
+
+
+def plot_learning_curve(out: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    path = out / "metrics.jsonl"
+    rows = [json.loads(l) for l in path.read_text().splitlines() if l.strip()] if path.exists() else []
+    if not rows:
+        return None
+    steps = np.array([r["env_steps"] for r in rows])
+    score = np.array([r["score"] for r in rows], dtype=float)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    ok = ~np.isnan(score)
+    if ok.any():
+        axes[0].plot(steps[ok], score[ok], ".", alpha=0.4, label="episodes finished in the update")
+        if ok.sum() >= 5:
+            k = max(1, ok.sum() // 10)
+            roll = np.convolve(score[ok], np.ones(k) / k, mode="valid")
+            axes[0].plot(steps[ok][k - 1:], roll, "-", label=f"rolling mean ({k})")
+        axes[0].legend()
+    else:
+        axes[0].text(0.5, 0.5, "no episode finished yet\n(499 steps per episode)", ha="center", va="center",
+                     transform=axes[0].transAxes)
+    axes[0].set(xlabel="env steps", ylabel="training episode score (498 steps)", title="score")
+    for key in ("loss", "ppo", "kl_distill", "value"):
+        if key in rows[0]:
+            axes[1].plot(steps, [r[key] for r in rows], label=key)
+    axes[1].set(xlabel="env steps", title="losses", yscale="symlog")
+    axes[1].legend()
+    fig.tight_layout()
+    png = out / "learning_curve.png"
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png
+
+
+if __name__ == "__main__":
+    sys.exit(main())

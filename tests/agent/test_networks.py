@@ -1,0 +1,81 @@
+"""Networks: shapes, swappable representations, permutation invariance of the GNN."""
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from acdzero_jax.envs.cc4 import CC4Env, constants as C
+from acdzero_jax.envs.cc4 import obs_graph as G
+from acdzero_jax.networks import NETWORK_PRESETS, NetworkConfig, agent_observations, make_networks, typed_inputs
+
+from ..cc4.test_observations import _permute_hosts
+
+_, TS = CC4Env().reset(jax.random.key(0))
+OBS = TS.observation
+
+
+@pytest.mark.parametrize("rep", ["gnn", "gcn", "mlp"])
+def test_shapes_and_finite_outputs(rep):
+    nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], representation=rep))
+    params = nets.init(jax.random.key(1))
+    views = agent_observations(OBS, nets.observation)
+    view = jax.tree.map(lambda x: x[4], views)
+    root = jax.jit(nets.represent)(params, view)
+    chex.assert_shape(root.latent, (nets.config.latent,))
+    chex.assert_shape(root.keys, (G.N_GRAPH_ACTIONS, nets.config.key))
+    logits, value = nets.predict(params, root.latent, root.keys)
+    chex.assert_shape(logits, (G.N_GRAPH_ACTIONS,))
+    nxt, reward = nets.dynamics(params, root.latent, root.keys, jnp.int32(5))
+    chex.assert_shape(nxt, root.latent.shape)
+    chex.assert_tree_all_finite((logits, value, nxt, reward))
+
+
+def test_bad_config_is_rejected():
+    with pytest.raises(ValueError, match="representation"):
+        NetworkConfig(representation="transformer")
+
+
+def test_typed_pooling_equals_segment_sum_over_the_edges():
+    import jraph
+
+    g = jax.tree.map(lambda x: x[4], G.graph_observation(OBS))
+    host_in, _ = typed_inputs(g)
+    lo, hi = G.EDGE_RANGES["port->host"]
+    feat = jnp.concatenate([g.nodes["mask"][:, None].astype(jnp.float32), g.nodes["x"][:, :5]], -1)
+    onehot = jax.nn.one_hot(g.nodes["kind"], G.PORTS_PER_HOST)  # port index of each port node
+    msg = (onehot[:, :, None] * feat[:, None, :]).reshape(G.N_NODES, -1)[g.senders[lo:hi]] * g.edges["mask"][lo:hi, None]
+    pooled = jraph.segment_sum(msg, g.receivers[lo:hi], G.N_HOST)
+    n_kind = G.KIND_SIZES[G.T_HOST]
+    start = n_kind + G.N_FEATURES
+    np.testing.assert_allclose(np.asarray(host_in[:, start:start + pooled.shape[1]]), np.asarray(pooled), atol=1e-6)
+
+
+NETS = make_networks(NETWORK_PRESETS["smoke"])
+PARAMS = NETS.init(jax.random.key(2))
+_REPRESENT = jax.jit(lambda o, a: NETS.represent(PARAMS, G.agent_graph(o, a)))
+
+
+@settings(max_examples=10, deadline=None)
+@given(servers=st.permutations(range(6)), users=st.permutations(range(10)), seed=st.integers(0, 20))
+def test_gnn_is_invariant_to_host_permutations(servers, users, seed):
+    rng = np.random.default_rng(seed)
+    obs = OBS.replace(proc_event=OBS.proc_event.at[int(C.SERVER0_SLOT[C.PAZ]) + rng.integers(16)].set(True),
+                      decoys=OBS.decoys.at[int(C.SERVER0_SLOT[C.PAZ]) + rng.integers(16), 1].set(True))
+    base = int(C.SERVER0_SLOT[C.PAZ])
+    perm = np.arange(C.N_HOSTS)
+    perm[base:base + 6] = base + np.asarray(servers)
+    perm[base + 6:base + 16] = base + 6 + np.asarray(users)
+    r1 = _REPRESENT(obs, 4)
+    r2 = _REPRESENT(_permute_hosts(obs, perm), 4)
+    np.testing.assert_allclose(np.asarray(r1.latent), np.asarray(r2.latent), rtol=1e-4, atol=1e-5)
+    # the keys of host actions permute with the hosts (PAZ is agent 4's third block: nodes 32..47)
+    slots = list(G.AGENT_SLOTS[4])
+    k1, k2 = np.asarray(r1.keys), np.asarray(r2.keys)
+    for h, slot in enumerate(slots):
+        if OBS.host_exists[slot] and C.HOST_SUBNET[slot] == C.PAZ:
+            src = slots.index(int(perm[slot]))
+            np.testing.assert_allclose(k2[G.GRAPH_ACTION_HOST == h][0], k1[G.GRAPH_ACTION_HOST == src][0], atol=1e-5)

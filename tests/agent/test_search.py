@@ -1,0 +1,82 @@
+"""Search: masking at the root and inside the tree, noise and temperature by mode, both policies."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from acdzero_jax.envs.cc4 import CC4Env
+from acdzero_jax.envs.cc4 import obs_graph as G
+from acdzero_jax.networks import NETWORK_PRESETS, make_networks
+from acdzero_jax.search import SearchConfig, actor_policy, make_search
+
+NETS = make_networks(NETWORK_PRESETS["smoke"])
+PARAMS = NETS.init(jax.random.key(0))
+B = 12
+_, TS = jax.vmap(CC4Env().reset)(jax.random.split(jax.random.key(1), B))
+OBS = jax.vmap(lambda o: G.agent_graph(o, 4))(TS.observation)
+MASK = jax.vmap(G.graph_action_mask)(TS.observation)[:, 4]
+# also mask a random half of the valid actions, so masks differ across the batch
+MASK = MASK & (jax.random.uniform(jax.random.key(2), MASK.shape) < 0.5)
+MASK = MASK.at[:, G.SLEEP_ACTION].set(True)
+
+_SEARCH = {}
+
+
+def run(policy, train, key, **kw):
+    k = (policy, train, tuple(sorted(kw.items())))
+    if k not in _SEARCH:
+        s = make_search(NETS, SearchConfig(policy=policy, **kw))
+        _SEARCH[k] = jax.jit(lambda p, o, m, key: s(p, o, m, key, train))
+    return _SEARCH[k](PARAMS, OBS, MASK, key)
+
+
+@pytest.mark.parametrize("policy", ["muzero", "gumbel"])
+@pytest.mark.parametrize("train", [True, False])
+def test_masked_actions_never_chosen_or_visited(policy, train):
+    for i in range(3):
+        out = run(policy, train, jax.random.key(10 + i))
+        mask = np.asarray(MASK)
+        assert mask[np.arange(B), np.asarray(out.action)].all()
+        assert (np.asarray(out.action_weights)[~mask] == 0).all()
+        np.testing.assert_allclose(np.asarray(out.action_weights).sum(1), 1.0, rtol=1e-5)
+        # inside the tree: children of every node are only valid actions (mctx masks the root only;
+        # our recurrent_fn masks the priors of the interior nodes)
+        visits = np.asarray(out.tree.children_visits)  # [B, nodes, A]
+        assert (visits * ~mask[:, None, :]).sum() == 0
+        assert int(np.asarray(out.tree.node_visits)[:, 0].min()) >= 1
+
+
+def test_dirichlet_noise_only_when_training():
+    e1, e2 = run("muzero", False, jax.random.key(1)), run("muzero", False, jax.random.key(2))
+    np.testing.assert_allclose(np.asarray(e1.action_weights), np.asarray(e2.action_weights), atol=1e-6)
+    t1, t2 = run("muzero", True, jax.random.key(1)), run("muzero", True, jax.random.key(2))
+    assert not np.allclose(np.asarray(t1.action_weights), np.asarray(t2.action_weights))
+    # without Dirichlet noise the training-mode visit counts are deterministic too
+    n1, n2 = (run("muzero", True, jax.random.key(k), dirichlet_fraction=0.0) for k in (1, 2))
+    np.testing.assert_allclose(np.asarray(n1.action_weights), np.asarray(n2.action_weights), atol=1e-6)
+
+
+def test_evaluation_temperature_is_nearly_greedy():
+    greedy = 0
+    for i in range(10):
+        out = run("muzero", False, jax.random.key(100 + i))
+        w = np.asarray(out.action_weights)
+        chosen = w[np.arange(B), np.asarray(out.action)]
+        greedy += (chosen == w.max(1)).sum()  # ties between equally visited actions count as greedy
+    assert greedy / (10 * B) > 0.9  # temperature 0.1: p ~ visits ** 10
+    assert SearchConfig().eval_temperature == 0.1 and SearchConfig().train_temperature == 1.0
+
+
+def test_paper_defaults():
+    c = SearchConfig()
+    assert (c.policy, c.num_simulations, c.dirichlet_alpha, c.dirichlet_fraction, c.pb_c_init, c.pb_c_base) == \
+        ("muzero", 16, 0.3, 0.25, 1.25, 19652.0)
+    with pytest.raises(ValueError):
+        SearchConfig(policy="alphazero")
+
+
+def test_actor_policy_respects_the_mask():
+    act = jax.jit(lambda p, o, m, k: actor_policy(NETS)(p, o, m, k, greedy=False))
+    for i in range(5):
+        a, logits, value = act(PARAMS, OBS, MASK, jax.random.key(i))
+        assert np.asarray(MASK)[np.arange(B), np.asarray(a)].all()
