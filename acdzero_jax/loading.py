@@ -22,11 +22,12 @@ def load_run_config(run_dir: str | Path):
         raise ckpt.CheckpointError(f"{p}: not a valid run config ({e})") from e
 
 
-def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None = None):
+def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None = None, greedy: bool = False):
     """``(act(obs, key) -> (flat actions int32[5], messages bool[5, 8]), info)`` for one environment.
 
     ``search=True`` runs the MCTS at evaluation temperature (ACDZero only); otherwise the
-    distilled actor acts greedily (the paper's deployment mode).
+    distilled actor acts alone (the paper's deployment mode), sampling from its policy unless
+    ``greedy``. DQN policies are always greedy.
     """
     cfg, meta = load_run_config(run_dir)
     if expect_algo and cfg.algo != expect_algo:
@@ -54,6 +55,6 @@ def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None 
     agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages)
 
     def act(obs, key):
-        return agents.act(params, obs, key, search=search)
+        return agents.act(params, obs, key, search=search, greedy=greedy)
 
     return act, {**info, "config": meta}

@@ -1,0 +1,325 @@
+"""Run our agents on the original CybORG CC4 (optional; CybORG is imported lazily).
+
+CybORG 4.0 is not on PyPI. Install it from its public repository into the same environment::
+
+    git clone https://github.com/cage-challenge/cage-challenge-4
+    pip install --no-deps -e cage-challenge-4 --config-settings editable_mode=compat
+    pip install gym==0.26.2 gymnasium pettingzoo networkx pyyaml prettytable pygame "ray[rllib]"
+
+:class:`CybORGBlueView` turns an ``EnterpriseMAE`` environment into exactly the
+:class:`~acdzero_jax.envs.cc4.state.BlueObservation` our simulator produces, from what the
+original gives the blue agents: the BlueFlatWrapper vectors (phase, blocks, events, messages),
+the action masks, the initial host/service layout of their zones (read at reset, as KEEP-style
+graph agents read CybORG's initial observation), the decoys they deployed and the files their
+Analyse actions found (read when those actions execute), and their own action bookkeeping. The
+flat and graph observation builders and the policies then run unchanged, and our action indices
+are CybORG's (the layout is the same, spec §8.3; padding indices are sent as Sleep).
+"""
+from __future__ import annotations
+
+import os
+import time
+from statistics import mean
+
+import numpy as np
+
+from acdzero_jax.envs.cc4 import actions as A
+from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4.obs_flat import BLOCK
+
+INSTALL_HINT = (
+    "CybORG (CAGE Challenge 4) is not installed. It is not on PyPI; install it from "
+    "https://github.com/cage-challenge/cage-challenge-4 with `pip install --no-deps -e cage-challenge-4 "
+    "--config-settings editable_mode=compat` plus gym==0.26.2, gymnasium, pettingzoo, networkx, pyyaml, "
+    "prettytable, pygame and 'ray[rllib]' (see the README, section 'Running on the original CybORG')."
+)
+AGENTS = [f"blue_agent_{i}" for i in range(C.N_BLUE)]
+SVC_BY_NAME = {"sshd": C.SVC_SSHD, "otservice": C.SVC_OT, "apache2": C.SVC_APACHE, "mysqld": C.SVC_MYSQL,
+               "smtp": C.SVC_SMTP}
+DECOY_BY_NAME = {"apache2": 0, "tomcat.exe": 1, "tomcat": 1, "haraka": 2, "vsftpd": 3}
+
+
+def _name(x) -> str:
+    """CybORG names are enums (ProcessName.SSHD) or strings; compare them lower-cased."""
+    return str(getattr(x, "name", x)).lower()
+RED_AGENTS = [f"red_agent_{i}" for i in range(C.N_RED)]
+
+
+class CybORGUnavailable(ImportError):
+    pass
+
+
+def import_cyborg():
+    """(CybORG, EnterpriseScenarioGenerator, EnterpriseMAE, agents module) or a clear error."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    try:
+        import CybORG as cyborg_pkg  # noqa: N813
+        from CybORG import CybORG
+        from CybORG.Agents import EnterpriseGreenAgent, FiniteStateRedAgent, SleepAgent
+        from CybORG.Agents.Wrappers import EnterpriseMAE
+        from CybORG.Simulator.Scenarios import EnterpriseScenarioGenerator
+    except ImportError as e:
+        raise CybORGUnavailable(f"{INSTALL_HINT} (import failed: {e})") from e
+    version = getattr(cyborg_pkg, "CYBORG_VERSION", "?")
+    if not str(version).startswith("4"):
+        raise CybORGUnavailable(f"CybORG {version} found; CAGE Challenge 4 needs CybORG 4.x. {INSTALL_HINT}")
+    return CybORG, EnterpriseScenarioGenerator, EnterpriseMAE, (SleepAgent, EnterpriseGreenAgent, FiniteStateRedAgent)
+
+
+def make_cyborg_env(seed: int | None = None, steps: int = C.EPISODE_STEPS):
+    """The official evaluation setup: EnterpriseMAE over CybORG(EnterpriseScenarioGenerator(...))."""
+    CybORG, ESG, EnterpriseMAE, (Sleep, Green, Red) = import_cyborg()
+    sg = ESG(blue_agent_class=Sleep, green_agent_class=Green, red_agent_class=Red, steps=steps)
+    return EnterpriseMAE(CybORG(sg, "sim", seed=seed))
+
+
+def _state(mae):
+    return mae.env.environment_controller.state
+
+
+class CybORGBlueView:
+    """Tracks what the blue team knows in a CybORG episode and exposes it as a BlueObservation."""
+
+    def __init__(self, mae):
+        self.mae = mae
+
+    # -------------------------------------------------------------------------------------
+    def reset(self, obs: dict, info: dict):
+        self.t = 0
+        mask = np.zeros((C.N_BLUE, A.MAX_ACTIONS), bool)
+        for i, a in enumerate(AGENTS):
+            m = np.asarray(info[a]["action_mask"], bool)
+            mask[i, : len(m)] = m
+        self.action_mask = mask
+        exists = np.zeros(C.N_HOSTS, bool)
+        exists[C.HOST_K < 0] = True  # routers and the internet host
+        for i in range(C.N_BLUE):
+            for idx in np.where(A.ACTION_VERB[i] == C.B_ANALYSE)[0]:
+                exists[A.ACTION_HOST[i, idx]] |= mask[i, idx]
+        state = _state(self.mae)
+        # CN hosts are not in any blue zone: existence from the true host list (no blue decision uses it)
+        names = set(state.hosts)
+        for slot in range(C.N_HOSTS):
+            if C.HOST_BLUE[slot] < 0:
+                exists[slot] = C.host_name(slot) in names
+        self.host_exists = exists
+        base = np.zeros((C.N_HOSTS, C.N_SERVICES), bool)
+        for slot in np.nonzero(exists & (C.HOST_K >= 0))[0]:
+            host = state.hosts[C.host_name(slot)]
+            for svc in host.services:
+                k = SVC_BY_NAME.get(_name(svc))
+                if k is not None:
+                    base[slot, k] = True
+        self.base_services = base
+        self.action = A.SLEEP_INDEX.copy()
+        self.remaining = np.zeros(C.N_BLUE, np.int32)
+        self.found = np.zeros((C.N_HOSTS, 2), bool)
+        self.analysed = np.zeros(C.N_HOSTS, bool)
+        self.last = np.full((2, C.N_HOSTS), -1, np.int32)
+        self.messages = np.zeros((C.N_BLUE, C.MESSAGE_BITS), bool)
+        self._parse(obs)
+        return self.observation()
+
+    def submit(self, actions: np.ndarray):
+        """Intake bookkeeping (spec §3.2) for the flat indices about to be sent to CybORG.
+
+        Returns (indices to send to CybORG, which agents execute this step, what they execute).
+        """
+        actions = np.asarray(actions, np.int64)
+        valid = (actions >= 0) & (actions < A.MAX_ACTIONS)
+        valid &= self.action_mask[np.arange(C.N_BLUE), np.clip(actions, 0, A.MAX_ACTIONS - 1)]
+        sent = np.where(valid, actions, A.SLEEP_INDEX)
+        verbs = A.ACTION_VERB[np.arange(C.N_BLUE), sent]
+        idle = self.remaining <= 0
+        self.action = np.where(idle, sent, self.action)
+        rem = np.where(idle, C.BLUE_DURATION[verbs], self.remaining) - 1
+        executing = rem < 1
+        self.remaining = np.maximum(rem, 0)
+        return sent, executing, self.action.copy()
+
+    def after_step(self, obs: dict, messages: np.ndarray, executing, executed):
+        self.t += 1
+        self.messages = np.asarray(messages, bool)
+        state = _state(self.mae)
+        for i in np.nonzero(executing)[0]:
+            verb, host = A.ACTION_VERB[i, executed[i]], A.ACTION_HOST[i, executed[i]]
+            if host < 0:
+                continue
+            if verb == C.B_ANALYSE:  # the files Analyse reports (read right after its step)
+                names = {_name(f.name) for f in state.hosts[C.host_name(host)].files}
+                self.found[host] = ("cmd.sh" in names, "escalate.sh" in names)
+                self.analysed[host] = True
+            elif verb == C.B_RESTORE:
+                self.found[host] = False
+                self.analysed[host] = False
+                self.last[:, host] = -1
+        self._parse(obs)
+        return self.observation()
+
+    # -------------------------------------------------------------------------------------
+    def _parse(self, obs: dict):
+        """Phase, blocks and events from the BlueFlatWrapper vectors."""
+        self.phase = int(obs[AGENTS[0]][0])
+        blocks = np.zeros((C.N_SUBNETS, C.N_SUBNETS), bool)
+        proc = np.zeros(C.N_HOSTS, bool)
+        net = np.zeros(C.N_HOSTS, bool)
+        for i, a in enumerate(AGENTS):
+            v = np.asarray(obs[a])
+            for b, subnet in enumerate(C.BLUE_SUBNETS[i]):
+                block = v[1 + BLOCK * b: 1 + BLOCK * (b + 1)]
+                blocks[:, subnet] = block[9:18] > 0
+                slots = C.SERVER0_SLOT[subnet] + np.arange(C.SLOTS_PER_SUBNET)
+                proc[slots] = block[27:43] > 0
+                net[slots] = block[43:59] > 0
+        self.blocks, self.proc, self.net = blocks, proc, net
+        step = self.t - 1
+        self.last[0] = np.where(proc, step, self.last[0])
+        self.last[1] = np.where(net, step, self.last[1])
+        decoys = np.zeros((C.N_HOSTS, 4), bool)
+        state = _state(self.mae)
+        for slot in np.nonzero(self.host_exists & (C.HOST_BLUE >= 0))[0]:
+            for p in state.hosts[C.host_name(slot)].processes:
+                if getattr(p, "decoy_type", None) is not None and p.decoy_type.name != "NONE":
+                    k = DECOY_BY_NAME.get(_name(p.name))
+                    if k is not None:
+                        decoys[slot, k] = True
+        self.decoys = decoys
+
+    def observation(self):
+        import jax.numpy as jnp
+
+        from acdzero_jax.envs.cc4.state import BlueObservation
+
+        return BlueObservation(
+            phase=jnp.int32(self.phase), t=jnp.int32(self.t), blocks=jnp.asarray(self.blocks),
+            proc_event=jnp.asarray(self.proc), net_event=jnp.asarray(self.net), messages=jnp.asarray(self.messages),
+            action_mask=jnp.asarray(self.action_mask), busy=jnp.asarray(self.remaining > 0),
+            action=jnp.asarray(self.action, jnp.int32), remaining=jnp.asarray(self.remaining, jnp.int32),
+            host_exists=jnp.asarray(self.host_exists), base_services=jnp.asarray(self.base_services),
+            decoys=jnp.asarray(self.decoys), found_cmd=jnp.asarray(self.found[:, 0]),
+            found_esc=jnp.asarray(self.found[:, 1]), analysed=jnp.asarray(self.analysed),
+            last_proc=jnp.asarray(self.last[0]), last_net=jnp.asarray(self.last[1]))
+
+
+def red_presence(mae) -> tuple[np.ndarray, np.ndarray]:
+    """True state: (any red session, privileged red session) per host slot."""
+    state = _state(mae)
+    slot_of = {C.host_name(s): s for s in range(C.N_HOSTS)}
+    any_, root = np.zeros(C.N_HOSTS, bool), np.zeros(C.N_HOSTS, bool)
+    for agent in RED_AGENTS:
+        for sess in state.sessions.get(agent, {}).values():
+            s = slot_of.get(sess.hostname)
+            if s is not None:
+                any_[s] = True
+                root[s] |= sess.username in ("root", "SYSTEM")
+    return any_, root
+
+
+def ot_stopped(mae) -> np.ndarray:
+    state = _state(mae)
+    out = np.zeros(C.N_HOSTS, bool)
+    for s in np.nonzero(C.HOST_IS_OT)[0]:
+        host = state.hosts.get(C.host_name(s))
+        if host is not None:
+            svc = host.services.get("OTService") if hasattr(host.services, "get") else None
+            out[s] = svc is not None and not svc.active
+    return out
+
+
+def run_cyborg_episodes(act, episodes: int, seed: int, log=print):
+    """Official protocol on CybORG (the loop of its evaluation.py) with a policy
+    ``act(obs: BlueObservation, key) -> (flat actions, messages)``; per-episode results."""
+    import jax
+
+    env = make_cyborg_env(seed=seed)
+    view = CybORGBlueView(env)
+    act_j = jax.jit(act)
+    key = jax.random.key(seed)
+    results = []
+    for ep in range(episodes):
+        t0 = time.time()
+        obs, info = env.reset(seed=seed + ep)
+        bo = view.reset(obs, info)
+        rewards, red_any, red_root, exists, impacts, rec = [], [], [], [], [], []
+        prev_any = np.zeros(C.N_HOSTS, bool)
+        for step in range(C.EPISODE_STEPS):
+            key, k = jax.random.split(key)
+            actions, messages = jax.device_get(act_j(bo, k))
+            sent, executing, executed = view.submit(actions)
+            act_dict = {a: int(sent[i]) for i, a in enumerate(AGENTS)}
+            msg_dict = {a: np.asarray(messages[i], dtype=bool) for i, a in enumerate(AGENTS)}
+            obs, rew, term, trunc, info = env.step(act_dict, messages=msg_dict)
+            done = all(term.get(a, False) or trunc.get(a, False) for a in env.agents) or not env.agents
+            bo = view.after_step(obs, messages, executing, executed)
+            now_any, now_root = red_presence(env)
+            for i in np.nonzero(executing)[0]:
+                v, h = A.ACTION_VERB[i, executed[i]], A.ACTION_HOST[i, executed[i]]
+                if v in (C.B_REMOVE, C.B_RESTORE) and h >= 0:
+                    rec.append((bool(prev_any[h]), bool(now_any[h])))
+            prev_any = now_any
+            red_any.append(now_any), red_root.append(now_root), exists.append(view.host_exists.copy())
+            impacts.append(int(ot_stopped(env).sum()))
+            if done:
+                break
+            rewards.append(mean(rew.values()))
+        results.append({"score": float(sum(rewards)), "rewards": rewards, "red_any": np.array(red_any),
+                        "red_root": np.array(red_root), "exists": np.array(exists), "recoveries": rec,
+                        "ot_stopped": impacts, "seconds": time.time() - t0})
+        if log:
+            log(f"  [{ep + 1}/{episodes} episodes] score {results[-1]['score']:.0f} ({results[-1]['seconds']:.0f}s)")
+    return results
+
+
+def cyborg_metrics(results) -> dict:
+    """The evaluation metrics from CybORG's true state (recovery error approximates "left red in
+    place" with the red presence at the end of the step)."""
+    from acdzero_jax.evaluation import DEFENDED, compromise_intervals
+
+    clean, non_esc, closed, still_open, rec = [], [], [], [], []
+    impacts = []
+    for r in results:
+        hosts = r["exists"] & DEFENDED[None]
+        n = np.maximum(hosts.sum(1), 1)
+        clean.append(((~r["red_any"] & hosts).sum(1) / n).mean())
+        non_esc.append(((~r["red_root"] & hosts).sum(1) / n).mean())
+        c, o = compromise_intervals(r["red_any"], hosts[0])
+        closed += c
+        still_open += o
+        rec += r["recoveries"]
+        stopped = np.asarray(r["ot_stopped"])
+        impacts.append(float(np.maximum(np.diff(np.concatenate([[0], stopped])), 0).sum()))
+    allint = closed + still_open
+    had = np.array([x[0] for x in rec], bool)
+    left = np.array([x[1] for x in rec], bool)
+    return {"clean_hosts": float(np.mean(clean)), "non_escalated": float(np.mean(non_esc)),
+            "recovery_precision": float(had.mean()) if len(rec) else 1.0,
+            "mean_ttr": float(np.mean(allint)) if allint else 0.0,
+            "mean_ttr_recovered": float(np.mean(closed)) if closed else 0.0,
+            "unrecovered_fraction": float(len(still_open) / len(allint)) if allint else 0.0,
+            "impact_count": float(np.mean(impacts)),
+            "recovery_error": float(100 * (~had | left).mean()) if len(rec) else 0.0,
+            "recoveries_per_episode": len(rec) / max(len(results), 1)}
+
+
+def evaluate_cyborg(args, info) -> dict:
+    """``cc4_eval --env cyborg``: the same JSON as on the JAX simulator (no reward breakdown)."""
+    from acdzero_jax.evaluation import score_stats
+
+    import_cyborg()
+    if args.policy:
+        from acdzero_jax.envs.cc4.policies import get_policy
+        from acdzero_jax.envs.cc4.rollout import policy_from_reference
+
+        act = policy_from_reference(get_policy(args.policy))
+    else:
+        from acdzero_jax.loading import load_act
+
+        act, _ = load_act(args.checkpoint, search=args.search, greedy=getattr(args, "greedy", False))
+    t0 = time.time()
+    results = run_cyborg_episodes(act, args.episodes, args.seed, log=lambda m: print(m, flush=True))
+    report = score_stats([r["score"] for r in results])
+    report["breakdown"] = {"note": "per-type breakdown is not computed on CybORG"}
+    report["metrics"] = cyborg_metrics(results)
+    report["wall_seconds"] = time.time() - t0
+    report["env_steps_per_s"] = sum(len(r["rewards"]) + 1 for r in results) / report["wall_seconds"]
+    return report

@@ -1,0 +1,82 @@
+"""Run the training + evaluation jobs behind RESULTS.md, sequentially and resumably.
+
+    python -m experiments.run_suite --root results/runs [--only NAME ...] [--list]
+
+Each job trains with ``experiments.cc4_train`` into ``ROOT/NAME`` (resuming an unfinished run)
+and evaluates the final policy with ``experiments.cc4_eval`` (100 episodes, seed 12345) into
+``ROOT/NAME/eval.json`` (``eval_search.json`` with MCTS at temperature 0.1 for ACDZero runs).
+Finished steps are skipped, so the command can be re-run after an interruption.
+``experiments.paper_tables --runs ROOT/*`` turns the results into tables.
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+EVAL_EPISODES, EVAL_SEED = 100, 12345
+
+# name: (cc4_train arguments, evaluate with search too); cheap jobs first
+_MZ = ["--preset", "cpu", "--search", "muzero", "--total-steps", "100352", "--seed", "0"]
+JOBS = {
+    **{f"ppo_flat-s{s}": (["--preset", "cpu", "--algo", "ppo_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
+    **{f"dqn_flat-s{s}": (["--preset", "cpu", "--algo", "dqn_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
+    "acdzero-s0": (["--preset", "cpu", "--seed", "0"], True),
+    **{f"gcn_ppo-s{s}": (["--preset", "cpu", "--algo", "gcn_ppo", "--seed", str(s)], False) for s in (0, 1, 2)},
+    "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
+    "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], True),
+    # The pUCT ablations need the paper's MuZero search (Gumbel search has no Dirichlet noise or c1);
+    # MuZero search runs ~4x slower here, so these use a third of the budget.
+    "acdzero_muzero-s0": (_MZ, True),
+    "acdzero_muzero-no_dirichlet-s0": (_MZ + ["--ablate", "no_dirichlet"], True),
+    "acdzero_muzero-fixed_c1-s0": (_MZ + ["--ablate", "fixed_c1"], True),
+    "acdzero-s1": (["--preset", "cpu", "--seed", "1"], True),
+}
+
+
+def run(cmd: list[str], log: Path) -> int:
+    with log.open("a") as f:
+        f.write("$ " + " ".join(cmd) + "\n")
+        f.flush()
+        return subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--root", default="results/runs")
+    p.add_argument("--only", nargs="*", default=None)
+    p.add_argument("--list", action="store_true")
+    a = p.parse_args(argv)
+    if a.list:
+        for name, (args, search) in JOBS.items():
+            print(f"{name:34s} cc4_train {' '.join(args)}{'  (+ search eval)' if search else ''}")
+        return 0
+    root = Path(a.root)
+    py = sys.executable
+    for name, (args, search) in JOBS.items():
+        if a.only and name not in a.only:
+            continue
+        out = root / name
+        out.mkdir(parents=True, exist_ok=True)
+        log = out / "suite.log"
+        if not (out / "policy.msgpack").exists():
+            cmd = [py, "-m", "experiments.cc4_train", *args, "--out", str(out), "--no-progress"]
+            if (out / "checkpoint").exists():
+                cmd.append("--resume")
+            print(f"[train] {name}", flush=True)
+            if run(cmd, log):
+                print(f"  failed (see {log})", flush=True)
+                continue
+        evals = [("eval.json", [])] + ([("eval_search.json", ["--search"])] if search else [])
+        for fname, extra in evals:
+            if (out / fname).exists():
+                continue
+            print(f"[eval] {name} {' '.join(extra)}", flush=True)
+            run([py, "-m", "experiments.cc4_eval", "--checkpoint", str(out), "--episodes", str(EVAL_EPISODES),
+                 "--seed", str(EVAL_SEED), "--out", str(out / fname), *extra], log)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

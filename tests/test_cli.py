@@ -1,0 +1,55 @@
+"""End-to-end entry points: train (smoke), exact resume, baselines -> eval, clear errors."""
+import json
+
+import pytest
+
+from experiments import cc4_eval, cc4_train
+
+
+def _train(out, *extra):
+    return cc4_train.main(["--preset", "smoke", "--out", str(out), "--no-progress", *extra])
+
+
+def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert _train(full, "--total-steps", "64") == 0
+    for name in ("config.json", "metrics.jsonl", "policy.msgpack", "policy.json", "learning_curve.png",
+                 "checkpoint/state.msgpack"):
+        assert (full / name).exists(), name
+    assert _train(part, "--total-steps", "32") == 0
+    assert _train(part, "--total-steps", "64", "--resume") == 0
+    assert (full / "policy.msgpack").read_bytes() == (part / "policy.msgpack").read_bytes()
+    rows = [json.loads(l) for l in (part / "metrics.jsonl").read_text().splitlines()]
+    assert [r["update"] for r in rows] == [1, 2]
+    # a finished run folder is not silently overwritten
+    assert _train(full) == 2
+
+
+@pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo", "dqn_flat"])
+def test_baselines_train_and_evaluate(tmp_path, algo):
+    out = tmp_path / algo
+    extra = ["--set", "dqn.learning_starts=8"] if algo == "dqn_flat" else []
+    assert _train(out, "--algo", algo, "--total-steps", "32", *extra) == 0
+    rep = tmp_path / "eval.json"
+    assert cc4_eval.main(["--checkpoint", str(out), "--episodes", "1", "--batch", "1", "--out", str(rep)]) == 0
+    data = json.loads(rep.read_text())
+    assert data["algo"] == algo and data["episodes"] == 1 and "metrics" in data
+    # evaluating it as another algorithm fails clearly
+    assert cc4_eval.main(["--checkpoint", str(out), "--episodes", "1", "--expect-algo", "acdzero"]) == 2
+
+
+def test_mismatched_checkpoint_fails_clearly(tmp_path, capsys):
+    out = tmp_path / "ppo"
+    assert _train(out, "--algo", "ppo_flat", "--total-steps", "32") == 0
+    cfg = json.loads((out / "config.json").read_text())
+    cfg["train"]["net"]["hidden"] = 8  # the stored parameters no longer fit
+    (out / "config.json").write_text(json.dumps(cfg))
+    assert cc4_eval.main(["--checkpoint", str(out), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "does not match" in err or "shape mismatch" in err
+
+
+def test_unknown_config_key_is_reported(tmp_path, capsys):
+    assert _train(tmp_path / "x", "--set", "net.hiddne=3") == 2
+    err = capsys.readouterr().err
+    assert "unknown config key 'net.hiddne'" in err and "net.hidden" in err

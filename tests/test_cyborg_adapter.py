@@ -1,0 +1,84 @@
+"""The optional CybORG adapter. Tests marked `cyborg` need CybORG 4.0 and skip cleanly without it:
+    pytest -m cyborg tests/test_cyborg_adapter.py     (in an environment with CybORG installed)
+"""
+import builtins
+
+import numpy as np
+import pytest
+
+from acdzero_jax.envs import cyborg_adapter
+
+
+def test_missing_cyborg_gives_an_install_hint(monkeypatch):
+    real_import = builtins.__import__
+
+    def fake_import(name, *args, **kwargs):
+        if name == "CybORG" or name.startswith("CybORG."):
+            raise ImportError("No module named 'CybORG'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    with pytest.raises(cyborg_adapter.CybORGUnavailable, match="not on PyPI"):
+        cyborg_adapter.import_cyborg()
+
+
+def _cyborg_or_skip():
+    try:
+        cyborg_adapter.import_cyborg()
+    except cyborg_adapter.CybORGUnavailable:
+        pytest.skip("CybORG 4.0 is not installed")
+
+
+@pytest.mark.cyborg
+def test_action_layout_matches_the_original_labels():
+    _cyborg_or_skip()
+    from acdzero_jax.envs.cc4 import actions as A
+
+    env = cyborg_adapter.make_cyborg_env(seed=0)
+    env.reset(seed=0)
+    for i, agent in enumerate(cyborg_adapter.AGENTS):
+        labels = env.action_labels(agent)
+        assert len(labels) == A.N_ACTIONS[i]
+        for idx, label in enumerate(labels):
+            ours = A.action_label(i, idx)
+            theirs = label.replace("[Invalid] ", "")
+            if ours.startswith(("Allow", "Block")):  # "Verb to <- from" vs CybORG's own wording
+                verb, pair = ours.split(" ", 1)
+                to, frm = pair.split(" <- ")
+                assert theirs.split(" ")[0] == verb and to in theirs and frm in theirs, (idx, ours, label)
+            else:
+                assert theirs == ours, (idx, ours, label)
+
+
+@pytest.mark.cyborg
+def test_flat_observation_equals_the_original_wrapper():
+    _cyborg_or_skip()
+    from acdzero_jax.envs.cc4 import actions as A
+    from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZES, flat_observation
+
+    env = cyborg_adapter.make_cyborg_env(seed=3)
+    obs, info = env.reset(seed=3)
+    view = cyborg_adapter.CybORGBlueView(env)
+    bo = view.reset(obs, info)
+    rng = np.random.default_rng(0)
+    for step in range(40):
+        ours = np.asarray(flat_observation(bo))
+        for i, a in enumerate(cyborg_adapter.AGENTS):
+            np.testing.assert_array_equal(ours[i, :FLAT_SIZES[i]], np.asarray(obs[a]), err_msg=f"step {step} {a}")
+        acts = np.array([rng.choice(np.nonzero(view.action_mask[i])[0]) for i in range(5)])
+        msgs = rng.random((5, 8)) < 0.5
+        sent, ex, exd = view.submit(acts)
+        obs, rew, term, trunc, info = env.step({a: int(sent[i]) for i, a in enumerate(cyborg_adapter.AGENTS)},
+                                               messages={a: msgs[i] for i, a in enumerate(cyborg_adapter.AGENTS)})
+        bo = view.after_step(obs, msgs, ex, exd)
+
+
+@pytest.mark.cyborg
+def test_official_loop_reproduces_the_reference_sleep_episode():
+    _cyborg_or_skip()
+    from acdzero_jax.envs.cc4.policies import sleep
+    from acdzero_jax.envs.cc4.rollout import policy_from_reference
+
+    res = cyborg_adapter.run_cyborg_episodes(policy_from_reference(sleep), 1, seed=1000, log=None)
+    assert res[0]["score"] == -8216.0  # reference.json, sleep, seed 1000
+    assert len(res[0]["rewards"]) == 498
