@@ -8,7 +8,7 @@ PRESET ?= demo
 SEED   ?= 0
 OUT    ?= runs/$(PRESET)-seed$(SEED)
 
-.PHONY: venv train test test-slow bench calibrate clean-venv
+.PHONY: venv train test test-slow test-parallel bench calibrate clean-venv
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,9 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
+
+test-parallel: $(STAMP)
+	$(PY) -m pytest -q -m multiprocess tests/test_parallel.py
 
 bench: $(STAMP)
 	$(PY) -m experiments.bench_env --out results/bench_env.json

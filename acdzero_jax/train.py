@@ -79,6 +79,7 @@ class TrainConfig:
     act_with: str = "search"  # search (the paper) | actor: the search only provides distillation targets
     warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
     messages: str = "summary"  # summary | none
+    devices: int = 1  # data parallelism: shard the environments over this many devices (0 = all)
 
     def __post_init__(self):
         if self.algo not in ALGOS:
@@ -415,3 +416,80 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     train.collect, train.optimise, train.loss_fn, train.grad_fn, train.networks = collect, optimise, loss_fn, grad_fn, nets
 
     return init, update, train
+
+
+# ---------------------------------------------------------------------------------------------
+# Data parallelism
+# ---------------------------------------------------------------------------------------------
+_BATCHED_FIELDS = ("env_state", "timestep", "ep_score", "buffer", "pending")
+
+
+def mesh_for(n_devices: int):
+    """A 1-D ``("data",)`` mesh over the first ``n_devices`` devices (0 = all, across processes)."""
+    import numpy as np
+    from jax.sharding import Mesh
+
+    devices = jax.devices()
+    n = len(devices) if n_devices == 0 else n_devices
+    if n > len(devices):
+        raise ValueError(f"--devices {n}: only {len(devices)} device(s) available "
+                         f"({', '.join(sorted({d.platform for d in devices}))})")
+    return Mesh(np.array(devices[:n]), ("data",))
+
+
+def jit_sharded(init, update, n_envs: int, n_devices: int):
+    """``jit`` of ``init``/``update`` with the environment batch sharded over a device mesh.
+
+    Parameters, optimiser states and the PRNG key are replicated; every leaf of the runner's
+    environment fields (states, timesteps, running scores; DQN's buffers) is split along its
+    leading (environment) axis. XLA's SPMD partitioner turns the loss's reductions into
+    cross-device reductions, so gradients are averaged by the compiler. With one device this is
+    plain ``jax.jit``. Works across processes after ``jax.distributed.initialize``.
+    Returns ``(init_j, update_j, shardings)`` (``shardings`` is None without a mesh).
+    """
+    if n_devices == 1 and jax.process_count() == 1:
+        return jax.jit(init), jax.jit(update), None
+    from jax.sharding import NamedSharding, PartitionSpec as P
+
+    mesh = mesh_for(n_devices)
+    n = mesh.devices.size
+    if n_envs % n:
+        raise ValueError(f"n_envs ({n_envs}) must be divisible by the number of devices ({n})")
+    replicated = NamedSharding(mesh, P())
+    split_env = NamedSharding(mesh, P("data"))
+    shape = jax.eval_shape(init, jax.random.key(0))
+
+    fields = {}
+    for f in dataclasses.fields(shape):
+        leaf = getattr(shape, f.name)
+        split = f.name in _BATCHED_FIELDS
+        fields[f.name] = jax.tree.map(
+            lambda x, split=split: split_env if split and x.ndim > 0 and x.shape[0] == n_envs else replicated, leaf)
+    shardings = shape.replace(**fields)
+    init_j = jax.jit(init, out_shardings=shardings)
+    update_j = jax.jit(update, in_shardings=(shardings,), out_shardings=(shardings, replicated))
+    return init_j, update_j, shardings
+
+
+def place(tree, shardings):
+    """Put host arrays (e.g. a restored checkpoint, identical in every process) onto ``shardings``."""
+    if shardings is None:
+        return tree
+    import numpy as np
+
+    def put(x, s):
+        if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
+            return jax.device_put(x, s)  # typed keys cannot go through numpy
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, s, lambda idx: x[idx])
+
+    return jax.tree.map(put, tree, shardings)
+
+
+def gather(tree):
+    """Fully addressable host copy of a (possibly multi-process sharded) pytree."""
+    if jax.process_count() == 1:
+        return jax.device_get(tree)
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.process_allgather(tree, tiled=True)

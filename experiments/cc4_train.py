@@ -39,6 +39,11 @@ def parse_args(argv=None):
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set lr=1e-3 --set net.hidden=64 (repeatable)")
     p.add_argument("--checkpoint-every", type=int, default=20, help="updates between checkpoints")
+    p.add_argument("--devices", type=int, default=None,
+                   help="data parallel: shard the environments over N devices (0 = all, default 1)")
+    p.add_argument("--coordinator", default=None, help="multi-host: jax.distributed coordinator host:port")
+    p.add_argument("--num-processes", type=int, default=None, help="multi-host: total processes")
+    p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     return p.parse_args(argv)
 
@@ -55,6 +60,8 @@ def build_config(args):
         cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, policy=args.search))
     if args.total_steps:
         cfg = dataclasses.replace(cfg, total_env_steps=args.total_steps)
+    if args.devices is not None:
+        cfg = dataclasses.replace(cfg, devices=args.devices)
     return apply_overrides(cfg, args.overrides)
 
 
@@ -62,6 +69,16 @@ def main(argv=None):
     args = parse_args(argv)
     from acdzero_jax.runtime import enable_compilation_cache
 
+    if args.coordinator:
+        import jax
+
+        if args.num_processes is None or args.process_id is None:
+            print("error: --coordinator needs --num-processes and --process-id", file=sys.stderr)
+            return 2
+
+        if jax.default_backend() == "cpu":
+            jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     enable_compilation_cache()
     out = Path(args.out)
     try:
@@ -146,16 +163,20 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
         init, update = make_dqn_train(cfg)
     else:
         init, update, _ = make_train(cfg)
-    init_j, update_j = jax.jit(init), jax.jit(update)
+    from acdzero_jax.train import gather, jit_sharded, place
+
+    init_j, update_j, shardings = jit_sharded(init, update, cfg.n_envs, cfg.devices)
     seed = meta_cfg["seed"]
     runner = init_j(jax.random.key(seed))
     episodes_total, start = 0, 0
+    main_process = jax.process_index() == 0
     if args.resume:
         try:
-            runner, meta = ckpt.load_state(out, runner)
+            restored, meta = ckpt.load_state(out, gather(runner))
         except ckpt.CheckpointError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        runner = place(restored, shardings)
         start, episodes_total = int(meta["update"]), int(meta["episodes_total"])
         print(f"resumed {out} at update {start} ({meta['env_steps']} env-steps)")
     n_updates = cfg.n_updates
@@ -164,7 +185,7 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
             f"h{cfg.net.hidden}")
     print(f"training {cfg.algo}{'/' + cfg.ablate if cfg.ablate else ''} ({what}) for {n_updates} updates x "
           f"{cfg.steps_per_update} env-steps -> {out}", flush=True)
-    log = Logger(out, start, n_updates, progress=not args.no_progress)
+    log = Logger(out, start, n_updates, progress=not args.no_progress) if main_process else None
     t_start = time.time()
     compile_s = None
     u = start
@@ -182,16 +203,22 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
                    "score": float(m["score_sum"] / m["episodes"]) if m["episodes"] else float("nan"),
                    "env_steps_per_s": cfg.steps_per_update / dt, "decisions_per_s": float(m["decisions"]) / dt,
                    "seconds": dt, **{k: float(v) for k, v in m.items() if k not in ("episodes", "score_sum")}}
-            log.log(row)
+            if main_process:
+                log.log(row)
             if (u + 1) % args.checkpoint_every == 0 or u + 1 == n_updates:
-                ckpt.save_state(out, runner, {"update": u + 1, "env_steps": int(runner.env_steps),
-                                              "episodes_total": episodes_total})
+                state = gather(runner)
+                if main_process:
+                    ckpt.save_state(out, state, {"update": u + 1, "env_steps": int(runner.env_steps),
+                                                 "episodes_total": episodes_total})
     finally:
-        log.close()
+        if log is not None:
+            log.close()
     from acdzero_jax.config import to_dict
 
-    ckpt.save_policy(out, runner.params, {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg),
-                                         "update": u + 1, "env_steps": int(runner.env_steps)})
+    if not main_process:
+        return 0
+    ckpt.save_policy(out, gather(runner.params), {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg),
+                                                 "update": u + 1, "env_steps": int(runner.env_steps)})
     png = plot_learning_curve(out)
     wall = time.time() - t_start
     print(f"done: {n_updates - start} updates in {wall:.0f}s (first update incl. compilation {compile_s or 0:.1f}s)")
