@@ -32,6 +32,7 @@ test-parallel: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m experiments.bench_env --out results/bench_env.json
+	$(PY) -m experiments.bench_agent --out results/bench_agent.json
 
 calibrate: $(STAMP)
 	$(PY) -m experiments.cc4_calibrate --policy sleep --episodes 200 --out results/calibrate_sleep.json

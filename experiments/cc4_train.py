@@ -29,7 +29,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--preset", choices=sorted(TRAIN_PRESETS), default="demo")
-    p.add_argument("--algo", choices=ALGOS + ("dqn_flat",), default=None, help="default: the preset's (acdzero)")
+    p.add_argument("--algo", choices=ALGOS, default=None, help="default: the preset's (acdzero)")
     p.add_argument("--ablate", choices=[a for a in ABLATIONS if a], default=None)
     p.add_argument("--search", choices=["muzero", "gumbel"], default=None, help="search policy (acdzero)")
     p.add_argument("--seed", type=int, default=0)

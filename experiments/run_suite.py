@@ -18,20 +18,20 @@ from pathlib import Path
 EVAL_EPISODES, EVAL_SEED = 100, 12345
 
 # name: (cc4_train arguments, evaluate with search too); the jobs behind the headline rows first
-_MZ = ["--preset", "cpu", "--search", "muzero", "--total-steps", "100352", "--seed", "0"]
+# The pUCT ablations need the paper's MuZero search (Gumbel search has no Dirichlet noise or c1);
+# MuZero search runs ~5x slower here, so these runs get a sixth of the budget (50,176 env-steps).
+_MZ = ["--preset", "cpu", "--search", "muzero", "--total-steps", "50176", "--seed", "0"]
 JOBS = {
     "acdzero-s0": (["--preset", "cpu", "--seed", "0"], True),
     "gcn_ppo-s0": (["--preset", "cpu", "--algo", "gcn_ppo", "--seed", "0"], False),
     **{f"ppo_flat-s{s}": (["--preset", "cpu", "--algo", "ppo_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
+    "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
     "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], True),
-    # The pUCT ablations need the paper's MuZero search (Gumbel search has no Dirichlet noise or c1);
-    # MuZero search runs ~4x slower here, so these use a third of the budget.
     "acdzero_muzero-s0": (_MZ, True),
     "acdzero_muzero-no_dirichlet-s0": (_MZ + ["--ablate", "no_dirichlet"], True),
     "acdzero_muzero-fixed_c1-s0": (_MZ + ["--ablate", "fixed_c1"], True),
     **{f"dqn_flat-s{s}": (["--preset", "cpu", "--algo", "dqn_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
     **{f"gcn_ppo-s{s}": (["--preset", "cpu", "--algo", "gcn_ppo", "--seed", str(s)], False) for s in (1, 2)},
-    "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
     "acdzero-s1": (["--preset", "cpu", "--seed", "1"], True),
 }
 

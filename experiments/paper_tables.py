@@ -1,0 +1,158 @@
+"""The paper's result tables and learning curves, from finished run folders.
+
+    python -m experiments.paper_tables [--runs results/runs] [--out results]
+
+Reads every ``RUNS/<name>-s<seed>/`` that has an ``eval.json`` (written by ``experiments.cc4_eval``
+through ``experiments.run_suite``) and writes
+
+* ``OUT/table_main.md``     -- reward (mean over seeds of each seed's 100-episode mean, +- the std
+  over seeds; with one seed, +- the std over its episodes) and the interpretable metrics for
+  DQN-flat, PPO-flat, GCN (graph PPO) and ACDZero, next to the paper's reported reward;
+* ``OUT/table_ablation.md`` -- the same for the ablations (no MCTS, no distillation, and the
+  MuZero-search runs with no Dirichlet noise / fixed c1);
+* ``OUT/learning_curves.png`` and ``OUT/tables.json`` (every number in the tables).
+
+Nothing here is typed in by hand except the paper's own figures (``PAPER``), labelled as such.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+# Reported in the paper (CC4, 100 episodes x 500 steps vs FiniteStateRedAgent); not measured here.
+PAPER = {"dqn_flat": (-606.20, None), "ppo_flat": (-597.28, None), "gcn_ppo": (-193.68, None),
+         "acdzero": (-150.03, 19.85)}
+MAIN_ROWS = [("dqn_flat", "eval.json", "DQN (flat)"), ("ppo_flat", "eval.json", "PPO (flat)"),
+             ("gcn_ppo", "eval.json", "GCN (graph PPO)"), ("acdzero", "eval.json", "ACDZero (distilled actor)"),
+             ("acdzero", "eval_search.json", "ACDZero (+ MCTS at deployment)")]
+ABLATION_ROWS = [
+    ("acdzero", "eval.json", "ACDZero, Gumbel search (full)"),
+    ("acdzero-no_mcts", "eval.json", "w/o MCTS"),
+    ("acdzero-no_distill", "eval.json", "w/o distillation (actor)"),
+    ("acdzero-no_distill", "eval_search.json", "w/o distillation (+ MCTS)"),
+    ("acdzero_muzero", "eval.json", "ACDZero, MuZero search (full)"),
+    ("acdzero_muzero", "eval_search.json", "ACDZero, MuZero search (+ MCTS)"),
+    ("acdzero_muzero-no_dirichlet", "eval.json", "MuZero w/o Dirichlet noise"),
+    ("acdzero_muzero-fixed_c1", "eval.json", "MuZero, fixed c1 = 1.25"),
+]
+METRICS = [("clean_hosts", "clean hosts", ".3f"), ("non_escalated", "non-escalated", ".3f"),
+           ("recovery_precision", "recovery precision", ".3f"), ("mean_ttr", "mean TTR", ".1f"),
+           ("impact_count", "impacts/ep", ".2f"), ("recovery_error", "recovery error %", ".1f")]
+_RUN = re.compile(r"^(?P<group>.+)-s(?P<seed>\d+)$")
+
+
+def collect(runs: Path) -> dict:
+    """``{(group, eval_file): [(seed, eval_dict, run_dir), ...]}`` for every evaluated run."""
+    found: dict = {}
+    for d in sorted(p for p in runs.iterdir() if p.is_dir()):
+        m = _RUN.match(d.name)
+        if not m:
+            continue
+        for f in ("eval.json", "eval_search.json"):
+            if (d / f).exists():
+                found.setdefault((m["group"], f), []).append((int(m["seed"]), json.loads((d / f).read_text()), d))
+    return found
+
+
+def summarise(entries) -> dict:
+    means = [e["score_mean"] for _, e, _ in entries]
+    n = len(means)
+    mean = sum(means) / n
+    if n > 1:
+        spread, spread_kind = math.sqrt(sum((x - mean) ** 2 for x in means) / (n - 1)), "std over seeds"
+    else:
+        spread, spread_kind = entries[0][1]["score_std"], "std over episodes"
+    metrics = {k: sum(e["metrics"][k] for _, e, _ in entries) / n for k, _, _ in METRICS}
+    steps = [json.loads((d / "policy.json").read_text()).get("env_steps") if (d / "policy.json").exists() else None
+             for _, _, d in entries]
+    return {"score": mean, "spread": spread, "spread_kind": spread_kind, "seeds": sorted(s for s, _, _ in entries),
+            "seed_means": means, "episodes": sum(e["episodes"] for _, e, _ in entries), "metrics": metrics,
+            "train_env_steps": steps}
+
+
+def table(rows, found, paper: bool) -> tuple[str, list]:
+    head = ["agent", "reward (ours)", "seeds"] + (["reward (paper)"] if paper else []) + [h for _, h, _ in METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out = []
+    for group, f, label in rows:
+        if (group, f) not in found:
+            lines.append(f"| {label} | not run | | " + ("| " if paper else "") + "| " * len(METRICS))
+            continue
+        s = summarise(found[(group, f)])
+        p = PAPER.get(group) if f == "eval.json" else None
+        cells = [label, f"{s['score']:.1f} +- {s['spread']:.1f}", str(len(s["seeds"]))]
+        if paper:
+            cells.append("" if p is None else (f"{p[0]:.2f}" + (f" +- {p[1]:.2f}" if p[1] else "")))
+        cells += [format(s["metrics"][k], fmt) for k, _, fmt in METRICS]
+        lines.append("| " + " | ".join(cells) + " |")
+        out.append({"group": group, "eval": f, "label": label, **s})
+    return "\n".join(lines), out
+
+
+def plot_curves(runs: Path, path: Path, groups: list[str]):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for g in groups:
+        for d in sorted(runs.glob(f"{g}-s*")):
+            if not _RUN.match(d.name) or _RUN.match(d.name)["group"] != g or not (d / "metrics.jsonl").exists():
+                continue
+            rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines() if line.strip()]
+            pts = [(r["env_steps"], r["score"]) for r in rows if r.get("score") == r.get("score")]
+            if not pts:
+                continue
+            xs, ys = zip(*pts)
+            k = 5  # running mean over 5 logged updates with finished episodes
+            ys = [sum(ys[max(0, i - k + 1):i + 1]) / len(ys[max(0, i - k + 1):i + 1]) for i in range(len(ys))]
+            ax.plot(xs, ys, label=d.name, lw=1.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("training episode score (500 steps)")
+    ax.set_title("Learning curves (JAX CC4, FiniteStateRedAgent)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", default="results/runs")
+    p.add_argument("--out", default="results")
+    a = p.parse_args(argv)
+    runs, out = Path(a.runs), Path(a.out)
+    if not runs.is_dir():
+        print(f"error: --runs {runs} is not a directory (run `python -m experiments.run_suite` first)",
+              file=sys.stderr)
+        return 2
+    found = collect(runs)
+    if not found:
+        print(f"error: no evaluated runs (NAME-sSEED/eval.json) under {runs}", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    note = ("Rewards: mean over seeds of each seed's 100-episode mean (official protocol, eval seed 12345), "
+            "+- std over seeds (over episodes when there is one seed). Metrics: mean over seeds. "
+            f"Made by `python -m experiments.paper_tables --runs {runs}`.")
+    main_md, main_rows = table(MAIN_ROWS, found, paper=True)
+    abl_md, abl_rows = table(ABLATION_ROWS, found, paper=False)
+    (out / "table_main.md").write_text("# Main table\n\n" + note + " Paper figures are as reported in the paper, "
+                                       "not measured here.\n\n" + main_md + "\n")
+    (out / "table_ablation.md").write_text("# Ablations\n\n" + note + "\n\n" + abl_md + "\n")
+    (out / "tables.json").write_text(json.dumps({"main": main_rows, "ablation": abl_rows, "paper": PAPER}, indent=1))
+    groups = sorted({g for g, _ in found})
+    plot_curves(runs, out / "learning_curves.png", groups)
+    print(main_md, "\n\n" + abl_md)
+    print(f"\nwrote {out / 'table_main.md'}, {out / 'table_ablation.md'}, {out / 'tables.json'}, "
+          f"{out / 'learning_curves.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
