@@ -113,16 +113,19 @@ class ACDZeroAgents:
         return Decision(flat_actions=G.graph_to_flat(action), messages=self._messages(obs), action=action,
                         decision=decision, valid=valid, behaviour_logp=logp, search_policy=weights, value=value)
 
-    def act(self, params, obs: BlueObservation, key, search: bool = False, greedy: bool = False):
+    def act(self, params, obs: BlueObservation, key, search: bool = False, greedy: bool = False,
+            search_explore: bool = False):
         """Deployment: actions for one environment (unbatched ``obs``) -> (flat int32[5], bool[5, 8]).
 
         ``search=False`` is the paper's deployment mode: the distilled actor alone, sampling from
         ``pi_theta`` (``greedy=True``: its argmax -- markedly worse for these entropy-regularised
         policies, which rely on acting stochastically). ``search=True`` runs MCTS at the evaluation
-        temperature (0.1).
+        temperature (0.1); ``search_explore=True`` runs it as in training instead (root noise and
+        temperature 1.0 for MuZero search, Gumbel noise for Gumbel search), i.e. sampling.
         """
         batched = jax.tree.map(lambda x: x[None], obs)
-        d = self.decide(params, batched, key, search=search, train=not greedy and not search)
+        train = search_explore if search else not greedy
+        d = self.decide(params, batched, key, search=search, train=train)
         return d.flat_actions[0], d.messages[0]
 
 

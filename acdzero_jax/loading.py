@@ -22,10 +22,12 @@ def load_run_config(run_dir: str | Path):
         raise ckpt.CheckpointError(f"{p}: not a valid run config ({e})") from e
 
 
-def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None = None, greedy: bool = False):
+def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None = None, greedy: bool = False,
+             search_explore: bool = False):
     """``(act(obs, key) -> (flat actions int32[5], messages bool[5, 8]), info)`` for one environment.
 
-    ``search=True`` runs the MCTS at evaluation temperature (ACDZero only); otherwise the
+    ``search=True`` runs the MCTS at evaluation temperature (ACDZero only; with ``search_explore``
+    with its training-time exploration instead); otherwise the
     distilled actor acts alone (the paper's deployment mode), sampling from its policy unless
     ``greedy``. DQN policies are always greedy.
     """
@@ -55,6 +57,6 @@ def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None 
     agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages)
 
     def act(obs, key):
-        return agents.act(params, obs, key, search=search, greedy=greedy)
+        return agents.act(params, obs, key, search=search, greedy=greedy, search_explore=search_explore)
 
     return act, {**info, "config": meta}

@@ -1,6 +1,6 @@
 """jit benchmarks of the agent: graph encoder, search, actor latency, train step, end-to-end training.
 
-    python -m experiments.bench_agent [--parts encoder search actor train] [--out results/bench_agent.json]
+    python -m experiments.bench_agent [--parts encoder search actor train] [--quick] [--out results/bench_agent.json]
 
 Every configuration runs in its own fresh process with the persistent compilation cache off, so
 its compile time (first call minus the steady-state median) and peak resident memory are its
@@ -32,6 +32,12 @@ DEFAULTS = {
     "actor": [{"what": "agent"}, {"what": "env"}],
     "train": [{"algo": "acdzero", "search": "gumbel"}, {"algo": "acdzero", "search": "muzero"},
               {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
+}
+QUICK = {  # ``--quick`` (what ``make bench`` runs): a few minutes on 2 cores
+    "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],
+    "search": [{"policy": p, "batch": 16} for p in ("muzero", "gumbel")],
+    "actor": [{"what": "agent"}],
+    "train": [{"algo": "acdzero", "search": "gumbel"}],
 }
 TARGETS = {"search_decisions_per_s": 2000, "train_env_steps_per_s": 1000, "actor_ms": 1.0}
 
@@ -99,8 +105,10 @@ def search(policy: str, batch: int):
         return out.action, out.action_weights
 
     first, med, _ = time_fn(all_agents, params, views, valid, keys, repeats=10)
+    _, weights = all_agents(params, views, valid, keys)
+    support = float((weights > 0).sum(-1).mean())  # root actions the search policy gives weight to
     return {"policy": policy, "batch": batch, "agents": 5, "simulations": 16, "compile_s": first - med,
-            "median_call_s": med, "decisions_per_s": 5 * batch / med}
+            "median_call_s": med, "decisions_per_s": 5 * batch / med, "policy_support": support}
 
 
 def actor(what: str):
@@ -156,8 +164,8 @@ COLUMNS = {
                 ("us_per_decision", "us/decision", ".1f"), ("compile_s", "compile s", ".1f"),
                 ("peak_rss_mb", "peak MB", ".0f")],
     "search": [("policy", "policy", ""), ("batch", "envs", "d"), ("decisions_per_s", "agent-decisions/s", ".0f"),
-               ("median_call_s", "call s", ".4f"), ("compile_s", "compile s", ".1f"),
-               ("peak_rss_mb", "peak MB", ".0f")],
+               ("median_call_s", "call s", ".4f"), ("policy_support", "actions w>0", ".1f"),
+               ("compile_s", "compile s", ".1f"), ("peak_rss_mb", "peak MB", ".0f")],
     "actor": [("what", "what", ""), ("ms_per_decision", "ms/decision", ".3f"), ("compile_s", "compile s", ".1f"),
               ("peak_rss_mb", "peak MB", ".0f")],
     "train": [("algo", "algo", ""), ("search", "search", ""), ("collect_s", "collect s", ".2f"),
@@ -170,6 +178,7 @@ COLUMNS = {
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--parts", nargs="+", default=list(PARTS), choices=list(PARTS))
+    p.add_argument("--quick", action="store_true", help="a reduced set of configurations (make bench)")
     p.add_argument("--out", default=None)
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--spec", default=None, help=argparse.SUPPRESS)
@@ -185,7 +194,7 @@ def main(argv=None):
     results = {}
     for part in a.parts:
         rows = []
-        for spec in DEFAULTS[part]:
+        for spec in (QUICK if a.quick else DEFAULTS)[part]:
             rows.append(run_isolated("experiments.bench_agent", ["--spec", json.dumps([part, spec])]))
             print(f"  {part} {spec}: done", flush=True)
         results[part] = rows

@@ -28,6 +28,8 @@ def parse_args(argv=None):
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--search", action="store_true", help="act with MCTS (temperature 0.1) instead of the actor")
+    p.add_argument("--search-explore", action="store_true",
+                   help="with --search: search as in training (root noise / Gumbel noise, temperature 1), sampling")
     p.add_argument("--greedy", action="store_true", help="the actor takes its argmax instead of sampling")
     p.add_argument("--red", choices=["fsm"], default="fsm", help="red agents (the FiniteStateRedAgent)")
     p.add_argument("--env", choices=["jax", "cyborg"], default="jax", help="simulator to evaluate on")
@@ -37,6 +39,8 @@ def parse_args(argv=None):
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error("--episodes must be >= 1")
+    if a.search_explore and not a.search:
+        p.error("--search-explore needs --search")
     return a
 
 
@@ -88,8 +92,9 @@ def main(argv=None):
             from acdzero_jax.loading import load_act
 
             act, info = load_act(args.checkpoint, search=args.search, expect_algo=args.expect_algo,
-                                 greedy=args.greedy)
-            mode = "search" if args.search else ("greedy actor" if args.greedy else "actor")
+                                 greedy=args.greedy, search_explore=args.search_explore)
+            mode = ("search (exploring)" if args.search_explore else "search") if args.search else (
+                "greedy actor" if args.greedy else "actor")
             title = f"{args.checkpoint} ({info['algo']}, {mode})"
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -105,7 +110,8 @@ def main(argv=None):
             return 2
     else:
         report = evaluate_jax(act, args.episodes, args.seed, args.batch)
-    report.update({"env": args.env, "seed": args.seed, "search": args.search, "greedy": args.greedy, "red": args.red,
+    report.update({"env": args.env, "seed": args.seed, "search": args.search,
+                   "search_explore": args.search_explore, "greedy": args.greedy, "red": args.red,
                    "source": args.checkpoint or f"policy:{args.policy}",
                    "algo": info.get("algo", args.policy), "ablate": info.get("ablate", ""),
                    "command": "python -m experiments.cc4_eval " + " ".join(sys.argv[1:] if argv is None else argv)})

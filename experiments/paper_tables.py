@@ -28,14 +28,15 @@ PAPER = {"dqn_flat": (-606.20, None), "ppo_flat": (-597.28, None), "gcn_ppo": (-
          "acdzero": (-150.03, 19.85)}
 MAIN_ROWS = [("dqn_flat", "eval.json", "DQN (flat)"), ("ppo_flat", "eval.json", "PPO (flat)"),
              ("gcn_ppo", "eval.json", "GCN (graph PPO)"), ("acdzero", "eval.json", "ACDZero (distilled actor)"),
-             ("acdzero", "eval_search.json", "ACDZero (+ MCTS at deployment)")]
+             ("acdzero", "eval_search.json", "ACDZero (+ MCTS at deployment, temperature 0.1)"),
+             ("acdzero", "eval_search_explore.json", "ACDZero (+ MCTS at deployment, exploring)")]
 ABLATION_ROWS = [
     ("acdzero", "eval.json", "ACDZero, Gumbel search (full)"),
     ("acdzero-no_mcts", "eval.json", "w/o MCTS"),
     ("acdzero-no_distill", "eval.json", "w/o distillation (actor)"),
-    ("acdzero-no_distill", "eval_search.json", "w/o distillation (+ MCTS)"),
+    ("acdzero-no_distill", "eval_search.json", "w/o distillation (+ MCTS, temperature 0.1)"),
+    ("acdzero-no_distill", "eval_search_explore.json", "w/o distillation (+ MCTS, exploring)"),
     ("acdzero_muzero", "eval.json", "ACDZero, MuZero search (full)"),
-    ("acdzero_muzero", "eval_search.json", "ACDZero, MuZero search (+ MCTS)"),
     ("acdzero_muzero-no_dirichlet", "eval.json", "MuZero w/o Dirichlet noise"),
     ("acdzero_muzero-fixed_c1", "eval.json", "MuZero, fixed c1 = 1.25"),
 ]
@@ -52,7 +53,7 @@ def collect(runs: Path) -> dict:
         m = _RUN.match(d.name)
         if not m:
             continue
-        for f in ("eval.json", "eval_search.json"):
+        for f in ("eval.json", "eval_search.json", "eval_search_explore.json"):
             if (d / f).exists():
                 found.setdefault((m["group"], f), []).append((int(m["seed"]), json.loads((d / f).read_text()), d))
     return found

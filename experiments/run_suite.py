@@ -4,7 +4,8 @@
 
 Each job trains with ``experiments.cc4_train`` into ``ROOT/NAME`` (resuming an unfinished run)
 and evaluates the final policy with ``experiments.cc4_eval`` (100 episodes, seed 12345) into
-``ROOT/NAME/eval.json`` (``eval_search.json`` with MCTS at temperature 0.1 for ACDZero runs).
+``ROOT/NAME/eval.json`` (for ACDZero runs also ``eval_search.json``, MCTS at evaluation
+temperature 0.1, and ``eval_search_explore.json``, MCTS with its training-time exploration).
 Finished steps are skipped, so the command can be re-run after an interruption.
 ``experiments.paper_tables --runs ROOT/*`` turns the results into tables.
 """
@@ -17,21 +18,23 @@ from pathlib import Path
 
 EVAL_EPISODES, EVAL_SEED = 100, 12345
 
-# name: (cc4_train arguments, evaluate with search too); the jobs behind the headline rows first
+# name: (cc4_train arguments, evaluate with search too); the headline row first, then the cheap
+# baselines (3 seeds each), then the ablations.
 # The pUCT ablations need the paper's MuZero search (Gumbel search has no Dirichlet noise or c1);
-# MuZero search runs ~5x slower here, so these runs get a sixth of the budget (50,176 env-steps).
-_MZ = ["--preset", "cpu", "--search", "muzero", "--total-steps", "50176", "--seed", "0"]
+# MuZero search trains ~3x slower here (74 vs 246 env-steps/s), so these runs get a twelfth of the
+# budget (25,088 env-steps) and are evaluated with the actor only (100 episodes of MuZero search
+# at evaluation take ~10 min each on 2 cores).
+_MZ = ["--preset", "cpu", "--search", "muzero", "--total-steps", "25088", "--seed", "0"]
 JOBS = {
     "acdzero-s0": (["--preset", "cpu", "--seed", "0"], True),
-    "gcn_ppo-s0": (["--preset", "cpu", "--algo", "gcn_ppo", "--seed", "0"], False),
+    **{f"gcn_ppo-s{s}": (["--preset", "cpu", "--algo", "gcn_ppo", "--seed", str(s)], False) for s in (0, 1, 2)},
     **{f"ppo_flat-s{s}": (["--preset", "cpu", "--algo", "ppo_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
+    **{f"dqn_flat-s{s}": (["--preset", "cpu", "--algo", "dqn_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
     "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
     "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], True),
-    "acdzero_muzero-s0": (_MZ, True),
-    "acdzero_muzero-no_dirichlet-s0": (_MZ + ["--ablate", "no_dirichlet"], True),
-    "acdzero_muzero-fixed_c1-s0": (_MZ + ["--ablate", "fixed_c1"], True),
-    **{f"dqn_flat-s{s}": (["--preset", "cpu", "--algo", "dqn_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
-    **{f"gcn_ppo-s{s}": (["--preset", "cpu", "--algo", "gcn_ppo", "--seed", str(s)], False) for s in (1, 2)},
+    "acdzero_muzero-s0": (_MZ, False),
+    "acdzero_muzero-no_dirichlet-s0": (_MZ + ["--ablate", "no_dirichlet"], False),
+    "acdzero_muzero-fixed_c1-s0": (_MZ + ["--ablate", "fixed_c1"], False),
     "acdzero-s1": (["--preset", "cpu", "--seed", "1"], True),
 }
 
@@ -69,7 +72,9 @@ def main(argv=None):
             if run(cmd, log):
                 print(f"  failed (see {log})", flush=True)
                 continue
-        evals = [("eval.json", [])] + ([("eval_search.json", ["--search"])] if search else [])
+        evals = [("eval.json", [])] + ([("eval_search.json", ["--search"]),
+                                        ("eval_search_explore.json", ["--search", "--search-explore"])]
+                                       if search else [])
         for fname, extra in evals:
             if (out / fname).exists():
                 continue

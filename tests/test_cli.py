@@ -53,3 +53,16 @@ def test_unknown_config_key_is_reported(tmp_path, capsys):
     assert _train(tmp_path / "x", "--set", "net.hiddne=3") == 2
     err = capsys.readouterr().err
     assert "unknown config key 'net.hiddne'" in err and "net.hidden" in err
+
+
+def test_eval_flag_combinations_are_checked(capsys):
+    with pytest.raises(SystemExit):
+        cc4_eval.parse_args(["--policy", "sleep", "--search-explore"])
+    assert "--search-explore needs --search" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cc4_eval.parse_args(["--policy", "sleep", "--episodes", "0"])
+
+
+def test_multi_host_flags_must_come_together(tmp_path, capsys):
+    assert cc4_train.main(["--preset", "smoke", "--out", str(tmp_path / "x"), "--coordinator", "127.0.0.1:1"]) == 2
+    assert "--num-processes and --process-id" in capsys.readouterr().err
