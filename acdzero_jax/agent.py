@@ -68,6 +68,12 @@ class ACDZeroAgents:
     networks: AgentNetworks
     search_cfg: SearchConfig = SearchConfig()
     messages: str = "summary"  # "summary" | "none"
+    # Fraction of a batch's environments searched per agent and step (1.0: all). Below 1, each
+    # agent's deciding environments are searched first, up to ``ceil(search_capacity * B)`` of them
+    # (a fixed size, so shapes stay static); deciding environments beyond that (rare when the
+    # capacity exceeds the decision rate, ~0.42 here) act with the actor, and their search policy
+    # target is the actor's own policy. Busy agents' searches are wasted work otherwise.
+    search_capacity: float = 1.0
 
     def views(self, obs: BlueObservation):
         """Per-agent observations ``[B, 5, ...]``, valid masks ``[B, 5, A]`` and decision flags."""
@@ -94,12 +100,11 @@ class ACDZeroAgents:
         k_search, k_actor = jax.random.split(key)
         keys = jax.random.split(k_search, C.N_BLUE)
         if search:
-            run = make_search(self.networks, self.search_cfg)
-            out = jax.vmap(lambda p, o, v, k: run(p, o, v, k, train))(params, per_agent(views), per_agent(valid), keys)
+            out = self._search(params, per_agent(views), per_agent(valid), per_agent(decision), keys, train)
             # PPO's baseline is the critic's root value (not the search value), and its ratio is taken
             # against the actor at collection time (see train.py)
             actor_action = jax.random.categorical(k_actor, out.prior_logits, -1).astype(jnp.int32)
-            action = jnp.where(act_with_search, out.action, actor_action)
+            action = jnp.where(act_with_search & out.searched, out.action, actor_action)
             weights, value = out.action_weights, out.prior_value
             logp = jnp.take_along_axis(jax.nn.log_softmax(out.prior_logits, -1), action[..., None], -1)[..., 0]
         else:
@@ -112,6 +117,30 @@ class ACDZeroAgents:
         action = jnp.where(decision, action, G.SLEEP_ACTION)
         return Decision(flat_actions=G.graph_to_flat(action), messages=self._messages(obs), action=action,
                         decision=decision, valid=valid, behaviour_logp=logp, search_policy=weights, value=value)
+
+    def _search(self, params, views, valid, decision, keys, train: bool):
+        """Per-agent search over ``[5, B, ...]`` inputs -> SearchResult fields ``[5, B, ...]``."""
+        run = make_search(self.networks, self.search_cfg)
+        search = jax.vmap(lambda p, o, v, k: run(p, o, v, k, train))
+        n = valid.shape[1]
+        m = n if self.search_capacity >= 1.0 else max(1, int(-(-self.search_capacity * n // 1)))
+        if m >= n:
+            out = search(params, views, valid, keys)
+            return _SearchResult(action=out.action, action_weights=out.action_weights, prior_logits=out.prior_logits,
+                                 prior_value=out.prior_value, searched=jnp.ones(valid.shape[:2], bool))
+        logits, value = actor_logits(self.networks, params, views, valid)
+        order = jnp.argsort(~decision, axis=1, stable=True)[:, :m]  # [5, m]: deciding environments first
+
+        def pick(x):
+            return jnp.take_along_axis(x, order.reshape(order.shape + (1,) * (x.ndim - 2)), axis=1)
+
+        out = search(params, jax.tree.map(pick, views), pick(valid), keys)
+        rows = jnp.arange(C.N_BLUE)[:, None]
+        searched = jnp.zeros(valid.shape[:2], bool).at[rows, order].set(True)
+        action = jnp.zeros(valid.shape[:2], jnp.int32).at[rows, order].set(out.action)
+        weights = jax.nn.softmax(logits, -1).at[rows, order].set(out.action_weights)
+        return _SearchResult(action=action, action_weights=weights, prior_logits=logits, prior_value=value,
+                             searched=searched)
 
     def act(self, params, obs: BlueObservation, key, search: bool = False, greedy: bool = False,
             search_explore: bool = False):
@@ -127,6 +156,15 @@ class ACDZeroAgents:
         train = search_explore if search else not greedy
         d = self.decide(params, batched, key, search=search, train=train)
         return d.flat_actions[0], d.messages[0]
+
+
+@chex.dataclass(frozen=True)
+class _SearchResult:
+    action: chex.Array  # int32[5, B] (meaningful where ``searched``)
+    action_weights: chex.Array  # f32[5, B, A]: pi_mcts (the actor's policy where not searched)
+    prior_logits: chex.Array  # f32[5, B, A]: masked actor logits
+    prior_value: chex.Array  # f32[5, B]
+    searched: chex.Array  # bool[5, B]
 
 
 def actor_logits(networks: AgentNetworks, params, views, valid):

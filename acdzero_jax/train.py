@@ -79,6 +79,7 @@ class TrainConfig:
     act_with: str = "search"  # search (the paper) | actor: the search only provides distillation targets
     warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
     messages: str = "summary"  # summary | none
+    search_capacity: float = 1.0  # fraction of environments searched per agent and step (agent.py)
     devices: int = 1  # data parallelism: shard the environments over this many devices (0 = all)
 
     def __post_init__(self):
@@ -95,6 +96,8 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be >= 1")
         if self.unroll_steps < 0:
             raise ValueError("TrainConfig.unroll_steps must be >= 0")
+        if not 0.0 < self.search_capacity <= 1.0:
+            raise ValueError(f"TrainConfig.search_capacity must be in (0, 1], got {self.search_capacity}")
         if self.act_with not in ("search", "actor"):
             raise ValueError(f"TrainConfig.act_with must be 'search' or 'actor', got {self.act_with!r}")
         if not 0.0 <= self.warmup < 1.0:
@@ -300,7 +303,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     if cfg.algo == "dqn_flat":
         raise ValueError("dqn_flat is trained by acdzero_jax.dqn.make_dqn_train, not make_train")
     nets = networks or make_networks(cfg.net)
-    agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages)
+    agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages, search_capacity=cfg.search_capacity)
     vec = VecCC4(env or CC4Env(CC4Config()), cfg.n_envs)
     tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
     T, E, K = cfg.rollout_steps, cfg.n_envs, cfg.unroll_steps

@@ -30,8 +30,8 @@ DEFAULTS = {
     "encoder": [{"representation": r, "batch": b} for r in ("gnn", "gcn", "mlp") for b in (1, 80, 512)],
     "search": [{"policy": p, "batch": b} for p in ("muzero", "gumbel") for b in (1, 16, 80)],
     "actor": [{"what": "agent"}, {"what": "env"}],
-    "train": [{"algo": "acdzero", "search": "gumbel"}, {"algo": "acdzero", "search": "muzero"},
-              {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
+    "train": [{"algo": "acdzero", "search": "gumbel"}, {"algo": "acdzero", "search": "gumbel", "capacity": 0.625},
+              {"algo": "acdzero", "search": "muzero"}, {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
 }
 QUICK = {  # ``--quick`` (what ``make bench`` runs): a few minutes on 2 cores
     "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],
@@ -133,7 +133,7 @@ def actor(what: str):
             "median_call_s": med, "ms_per_decision": 1e3 * med / 5}
 
 
-def train(algo: str, search: str | None):
+def train(algo: str, search: str | None, capacity: float = 1.0):
     import dataclasses
 
     import jax
@@ -141,7 +141,7 @@ def train(algo: str, search: str | None):
     from acdzero_jax.config import TRAIN_PRESETS
     from acdzero_jax.train import make_train
 
-    cfg = dataclasses.replace(TRAIN_PRESETS["cpu"], algo=algo)
+    cfg = dataclasses.replace(TRAIN_PRESETS["cpu"], algo=algo, search_capacity=capacity)
     if search:
         cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, policy=search))
     init, update, tr = make_train(cfg)
@@ -153,7 +153,7 @@ def train(algo: str, search: str | None):
     # ``update`` is exactly ``collect`` then ``optimise``; timing the two jitted halves (one compile
     # each) gives its breakdown without compiling it a third time
     steps = cfg.steps_per_update
-    return {"algo": algo, "search": search or "-", "env_steps_per_update": steps,
+    return {"algo": algo, "search": search or "-", "capacity": capacity, "env_steps_per_update": steps,
             "collect_s": c_med, "optimise_s": o_med, "update_s": c_med + o_med,
             "compile_s": (c_first - c_med) + (o_first - o_med), "env_steps_per_s": steps / (c_med + o_med)}
 
@@ -168,7 +168,8 @@ COLUMNS = {
                ("compile_s", "compile s", ".1f"), ("peak_rss_mb", "peak MB", ".0f")],
     "actor": [("what", "what", ""), ("ms_per_decision", "ms/decision", ".3f"), ("compile_s", "compile s", ".1f"),
               ("peak_rss_mb", "peak MB", ".0f")],
-    "train": [("algo", "algo", ""), ("search", "search", ""), ("collect_s", "collect s", ".2f"),
+    "train": [("algo", "algo", ""), ("search", "search", ""), ("capacity", "capacity", ".3f"),
+              ("collect_s", "collect s", ".2f"),
               ("optimise_s", "optimise s", ".2f"), ("update_s", "update s", ".2f"),
               ("env_steps_per_s", "env-steps/s", ".0f"), ("compile_s", "compile s", ".1f"),
               ("peak_rss_mb", "peak MB", ".0f")],
@@ -207,7 +208,7 @@ def main(argv=None):
             pol: max(r["decisions_per_s"] for r in results["search"] if r["policy"] == pol)
             for pol in ("muzero", "gumbel")}
     if "train" in results:
-        summary["train_env_steps_per_s"] = {f"{r['algo']}/{r['search']}": r["env_steps_per_s"]
+        summary["train_env_steps_per_s"] = {f"{r['algo']}/{r['search']}/c{r['capacity']}": r["env_steps_per_s"]
                                             for r in results["train"]}
     if "actor" in results:
         summary["actor_ms_per_decision"] = results["actor"][0]["ms_per_decision"]

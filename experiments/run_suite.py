@@ -25,16 +25,21 @@ EVAL_EPISODES, EVAL_SEED = 100, 12345
 # budget (25,088 env-steps) and are evaluated with the actor only (100 episodes of MuZero search
 # at evaluation take ~10 min each on 2 cores).
 _MZ = ["--preset", "cpu", "--search", "muzero", "--total-steps", "25088", "--seed", "0"]
+def _baseline(algo, seed):
+    return ["--preset", "cpu", "--algo", algo, "--seed", str(seed)], False
+
+
 JOBS = {
     "acdzero-s0": (["--preset", "cpu", "--seed", "0"], True),
-    **{f"gcn_ppo-s{s}": (["--preset", "cpu", "--algo", "gcn_ppo", "--seed", str(s)], False) for s in (0, 1, 2)},
-    **{f"ppo_flat-s{s}": (["--preset", "cpu", "--algo", "ppo_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
-    **{f"dqn_flat-s{s}": (["--preset", "cpu", "--algo", "dqn_flat", "--seed", str(s)], False) for s in (0, 1, 2)},
-    "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
-    "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], True),
+    "gcn_ppo-s0": _baseline("gcn_ppo", 0),
+    **{f"ppo_flat-s{s}": _baseline("ppo_flat", s) for s in (0, 1, 2)},
+    **{f"dqn_flat-s{s}": _baseline("dqn_flat", s) for s in (0, 1, 2)},
+    **{f"gcn_ppo-s{s}": _baseline("gcn_ppo", s) for s in (1, 2)},
     "acdzero_muzero-s0": (_MZ, False),
     "acdzero_muzero-no_dirichlet-s0": (_MZ + ["--ablate", "no_dirichlet"], False),
     "acdzero_muzero-fixed_c1-s0": (_MZ + ["--ablate", "fixed_c1"], False),
+    "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
+    "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], False),
     "acdzero-s1": (["--preset", "cpu", "--seed", "1"], True),
 }
 

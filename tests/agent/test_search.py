@@ -80,3 +80,31 @@ def test_actor_policy_respects_the_mask():
     for i in range(5):
         a, logits, value = act(PARAMS, OBS, MASK, jax.random.key(i))
         assert np.asarray(MASK)[np.arange(B), np.asarray(a)].all()
+
+
+@pytest.mark.slow  # compiles two 5-agent searches (~1 min on 2 cores)
+def test_search_capacity_searches_deciding_environments_first():
+    from acdzero_jax.agent import ACDZeroAgents
+
+    params5 = jax.vmap(NETS.init)(jax.random.split(jax.random.key(0), 5))
+    obs = TS.observation
+    busy = jax.random.uniform(jax.random.key(7), obs.busy.shape) < 0.6  # [B, 5]
+    obs = obs.replace(busy=busy)
+    full = ACDZeroAgents(NETS, SearchConfig(policy="gumbel"))
+    part = ACDZeroAgents(NETS, SearchConfig(policy="gumbel"), search_capacity=0.5)
+    views, valid, decision = full.views(obs)
+    pa = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
+    keys = jax.random.split(jax.random.key(3), 5)
+    a = jax.jit(lambda p: full._search(p, jax.tree.map(pa, views), pa(valid), pa(decision), keys, True))(params5)
+    b = jax.jit(lambda p: part._search(p, jax.tree.map(pa, views), pa(valid), pa(decision), keys, True))(params5)
+    assert bool(a.searched.all())
+    searched = np.asarray(b.searched)
+    dec = np.asarray(pa(decision))
+    assert (searched.sum(1) == B // 2).all()
+    # deciding environments are searched first: either all of them are, or only deciding ones are
+    for i in range(5):
+        assert searched[i][dec[i]].all() or dec[i][searched[i]].all()
+    np.testing.assert_allclose(np.asarray(b.prior_logits), np.asarray(a.prior_logits), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(b.action_weights).sum(-1), 1.0, rtol=1e-5)
+    w = np.asarray(b.action_weights)
+    assert not (w[~np.asarray(pa(valid))] > 0).any()  # masked actions get no weight, searched or not
