@@ -71,8 +71,9 @@ def print_report(rep: dict, title: str):
     print(f"{'recovery precision':22s} {m['recovery_precision']:.3f}     {'recovery error %':22s} {m['recovery_error']:.1f}")
     print(f"{'mean TTR (steps)':22s} {m['mean_ttr']:.1f}      {'impacts / episode':22s} {m['impact_count']:.2f}")
     b = rep["breakdown"]
-    print("reward by type: " + ", ".join(f"{k} {v:.1f}" for k, v in b["by_type"].items())
-          + f", restore cost {b['restore_cost']:.1f}")
+    if "by_type" in b:  # not computed on CybORG
+        print("reward by type: " + ", ".join(f"{k} {v:.1f}" for k, v in b["by_type"].items())
+              + f", restore cost {b['restore_cost']:.1f}")
 
 
 def main(argv=None):
@@ -115,10 +116,11 @@ def main(argv=None):
                    "source": args.checkpoint or f"policy:{args.policy}",
                    "algo": info.get("algo", args.policy), "ablate": info.get("ablate", ""),
                    "command": "python -m experiments.cc4_eval " + " ".join(sys.argv[1:] if argv is None else argv)})
-    print_report(report, title)
-    if args.out:
+    if args.out:  # written before printing, so a report is never lost
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=1))
+    print_report(report, title)
+    if args.out:
         print(f"wrote {args.out}")
     return 0
 

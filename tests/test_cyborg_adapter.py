@@ -82,3 +82,19 @@ def test_official_loop_reproduces_the_reference_sleep_episode():
     res = cyborg_adapter.run_cyborg_episodes(policy_from_reference(sleep), 1, seed=1000, log=None)
     assert res[0]["score"] == -8216.0  # reference.json, sleep, seed 1000
     assert len(res[0]["rewards"]) == 498
+
+
+@pytest.mark.cyborg
+def test_stopped_ot_service_is_seen_on_the_true_state():
+    _cyborg_or_skip()
+    env = cyborg_adapter.make_cyborg_env(seed=1)
+    env.reset(seed=1)
+    assert not cyborg_adapter.ot_stopped(env).any()
+    state = cyborg_adapter._state(env)
+    name, host = next((n, h) for n, h in state.hosts.items() if "operational_zone_a" in n and "user_host_0" in n)
+    svc = next(v for k, v in host.services.items() if getattr(k, "name", "") == "OTSERVICE")
+    svc.active = False  # what a successful Impact does
+    from acdzero_jax.envs.cc4 import constants as C
+
+    stopped = cyborg_adapter.ot_stopped(env)
+    assert stopped.sum() == 1 and C.host_name(int(np.nonzero(stopped)[0][0])) == name

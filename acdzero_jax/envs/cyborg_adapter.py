@@ -220,8 +220,9 @@ def ot_stopped(mae) -> np.ndarray:
     out = np.zeros(C.N_HOSTS, bool)
     for s in np.nonzero(C.HOST_IS_OT)[0]:
         host = state.hosts.get(C.host_name(s))
-        if host is not None:
-            svc = host.services.get("OTService") if hasattr(host.services, "get") else None
+        if host is not None:  # services are keyed by ProcessName enums (OTSERVICE)
+            svc = next((v for k, v in host.services.items()
+                        if str(getattr(k, "name", k)).upper() == "OTSERVICE"), None)
             out[s] = svc is not None and not svc.active
     return out
 
