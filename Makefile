@@ -8,7 +8,7 @@ PRESET ?= demo
 SEED   ?= 0
 OUT    ?= runs/$(PRESET)-seed$(SEED)
 
-.PHONY: venv train test test-slow test-parallel bench calibrate clean-venv
+.PHONY: venv train test test-slow test-parallel bench bench-full calibrate clean-venv
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,7 +30,12 @@ test-slow: $(STAMP)
 test-parallel: $(STAMP)
 	$(PY) -m pytest -q -m multiprocess tests/test_parallel.py
 
+# a few minutes: the headline configurations (bench-full: every configuration, ~25 min on 2 cores)
 bench: $(STAMP)
+	$(PY) -m experiments.bench_env --batches 1 2048 --out results/bench_env_quick.json
+	$(PY) -m experiments.bench_agent --quick --out results/bench_agent_quick.json
+
+bench-full: $(STAMP)
 	$(PY) -m experiments.bench_env --out results/bench_env.json
 	$(PY) -m experiments.bench_agent --out results/bench_agent.json
 

@@ -8,8 +8,8 @@ through ``experiments.run_suite``) and writes
 * ``OUT/table_main.md``     -- reward (mean over seeds of each seed's 100-episode mean, +- the std
   over seeds; with one seed, +- the std over its episodes) and the interpretable metrics for
   DQN-flat, PPO-flat, GCN (graph PPO) and ACDZero, next to the paper's reported reward;
-* ``OUT/table_ablation.md`` -- the same for the ablations (no MCTS, no distillation, and the
-  MuZero-search runs with no Dirichlet noise / fixed c1);
+* ``OUT/table_ablation.md`` -- the same for the ablations (no MCTS, no distillation, no Dirichlet
+  noise, fixed c1) on MuZero-search runs, and the Gumbel-search runs at the full budget;
 * ``OUT/learning_curves.png`` and ``OUT/tables.json`` (every number in the tables).
 
 Nothing here is typed in by hand except the paper's own figures (``PAPER``), labelled as such.
@@ -31,14 +31,14 @@ MAIN_ROWS = [("dqn_flat", "eval.json", "DQN (flat)"), ("ppo_flat", "eval.json", 
              ("acdzero", "eval_search.json", "ACDZero (+ MCTS at deployment, temperature 0.1)"),
              ("acdzero", "eval_search_explore.json", "ACDZero (+ MCTS at deployment, exploring)")]
 ABLATION_ROWS = [
-    ("acdzero", "eval.json", "ACDZero, Gumbel search (full)"),
-    ("acdzero-no_mcts", "eval.json", "w/o MCTS"),
-    ("acdzero-no_distill", "eval.json", "w/o distillation (actor)"),
-    ("acdzero-no_distill", "eval_search.json", "w/o distillation (+ MCTS, temperature 0.1)"),
-    ("acdzero-no_distill", "eval_search_explore.json", "w/o distillation (+ MCTS, exploring)"),
     ("acdzero_muzero", "eval.json", "ACDZero, MuZero search (full)"),
-    ("acdzero_muzero-no_dirichlet", "eval.json", "MuZero w/o Dirichlet noise"),
-    ("acdzero_muzero-fixed_c1", "eval.json", "MuZero, fixed c1 = 1.25"),
+    ("acdzero_muzero-no_mcts", "eval.json", "w/o MCTS"),
+    ("acdzero_muzero-no_distill", "eval.json", "w/o distillation"),
+    ("acdzero_muzero-no_dirichlet", "eval.json", "w/o Dirichlet noise"),
+    ("acdzero_muzero-fixed_c1", "eval.json", "fixed c1 = 1.25"),
+    ("acdzero", "eval.json", "ACDZero, Gumbel search (full)"),
+    ("acdzero-no_mcts", "eval.json", "w/o MCTS (Gumbel budget)"),
+    ("acdzero-no_distill", "eval.json", "w/o distillation (Gumbel budget)"),
 ]
 METRICS = [("clean_hosts", "clean hosts", ".3f"), ("non_escalated", "non-escalated", ".3f"),
            ("recovery_precision", "recovery precision", ".3f"), ("mean_ttr", "mean TTR", ".1f"),
@@ -76,16 +76,19 @@ def summarise(entries) -> dict:
 
 
 def table(rows, found, paper: bool) -> tuple[str, list]:
-    head = ["agent", "reward (ours)", "seeds"] + (["reward (paper)"] if paper else []) + [h for _, h, _ in METRICS]
+    head = (["agent", "reward (ours)", "seeds", "env-steps"] + (["reward (paper)"] if paper else [])
+            + [h for _, h, _ in METRICS])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     out = []
     for group, f, label in rows:
         if (group, f) not in found:
-            lines.append(f"| {label} | not run | | " + ("| " if paper else "") + "| " * len(METRICS))
+            lines.append("| " + " | ".join([label, "not run"] + [""] * (len(head) - 2)) + " |")
             continue
         s = summarise(found[(group, f)])
         p = PAPER.get(group) if f == "eval.json" else None
-        cells = [label, f"{s['score']:.1f} +- {s['spread']:.1f}", str(len(s["seeds"]))]
+        steps = sorted({x for x in s["train_env_steps"] if x})
+        cells = [label, f"{s['score']:.1f} +- {s['spread']:.1f}", str(len(s["seeds"])),
+                 "/".join(f"{x:,}" for x in steps) or "?"]
         if paper:
             cells.append("" if p is None else (f"{p[0]:.2f}" + (f" +- {p[1]:.2f}" if p[1] else "")))
         cells += [format(s["metrics"][k], fmt) for k, _, fmt in METRICS]

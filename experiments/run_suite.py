@@ -20,11 +20,14 @@ EVAL_EPISODES, EVAL_SEED = 100, 12345
 
 # name: (cc4_train arguments, evaluate with search too); the headline row first, then the cheap
 # baselines (3 seeds each), then the ablations.
-# The pUCT ablations need the paper's MuZero search (Gumbel search has no Dirichlet noise or c1);
-# MuZero search trains ~3x slower here (74 vs 246 env-steps/s), so these runs get a twelfth of the
-# budget (25,088 env-steps) and are evaluated with the actor only (100 episodes of MuZero search
-# at evaluation take ~10 min each on 2 cores).
+# The ablation table is run on the paper's MuZero (pUCT) search, since Gumbel search has no
+# Dirichlet noise or c1; MuZero search trains ~3x slower here (74 vs 246 env-steps/s), so the five
+# ablation runs (full, no MCTS, no distillation, no Dirichlet, fixed c1) share a small budget of
+# 25,088 env-steps and are evaluated with the actor only (100 episodes of MuZero search at
+# evaluation take ~10 min each on 2 cores).
 _MZ = ["--preset", "cpu", "--search", "muzero", "--total-steps", "25088", "--seed", "0"]
+
+
 def _baseline(algo, seed):
     return ["--preset", "cpu", "--algo", algo, "--seed", str(seed)], False
 
@@ -34,12 +37,11 @@ JOBS = {
     "gcn_ppo-s0": _baseline("gcn_ppo", 0),
     **{f"ppo_flat-s{s}": _baseline("ppo_flat", s) for s in (0, 1, 2)},
     **{f"dqn_flat-s{s}": _baseline("dqn_flat", s) for s in (0, 1, 2)},
+    **{f"acdzero_muzero{'-' + a if a else ''}-s0": (_MZ + (["--ablate", a] if a else []), False)
+       for a in ("", "no_mcts", "no_distill", "no_dirichlet", "fixed_c1")},
     **{f"gcn_ppo-s{s}": _baseline("gcn_ppo", s) for s in (1, 2)},
-    "acdzero_muzero-s0": (_MZ, False),
-    "acdzero_muzero-no_dirichlet-s0": (_MZ + ["--ablate", "no_dirichlet"], False),
-    "acdzero_muzero-fixed_c1-s0": (_MZ + ["--ablate", "fixed_c1"], False),
     "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
-    "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], False),
+    "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], True),
     "acdzero-s1": (["--preset", "cpu", "--seed", "1"], True),
 }
 
