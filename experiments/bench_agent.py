@@ -37,7 +37,7 @@ QUICK = {  # ``--quick`` (what ``make bench`` runs): a few minutes on 2 cores
     "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],
     "search": [{"policy": p, "batch": 16} for p in ("muzero", "gumbel")],
     "actor": [{"what": "agent"}],
-    "train": [{"algo": "acdzero", "search": "gumbel"}],
+    "train": [{"algo": "acdzero", "search": "gumbel"}, {"algo": "acdzero", "search": "gumbel", "capacity": 0.625}],
 }
 TARGETS = {"search_decisions_per_s": 2000, "train_env_steps_per_s": 1000, "actor_ms": 1.0}
 
