@@ -33,7 +33,7 @@ DEFAULTS = {
     "train": [{"algo": "acdzero", "search": "gumbel"}, {"algo": "acdzero", "search": "gumbel", "capacity": 0.625},
               {"algo": "acdzero", "search": "muzero"}, {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
 }
-QUICK = {  # ``--quick`` (what ``make bench`` runs): a few minutes on 2 cores
+QUICK = {  # ``--quick`` (what ``make bench`` runs): the headline configurations only
     "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],
     "search": [{"policy": p, "batch": 16} for p in ("muzero", "gumbel")],
     "actor": [{"what": "agent"}],
