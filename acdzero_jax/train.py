@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -429,7 +430,6 @@ _BATCHED_FIELDS = ("env_state", "timestep", "ep_score", "buffer", "pending")
 
 def mesh_for(n_devices: int):
     """A 1-D ``("data",)`` mesh over the first ``n_devices`` devices (0 = all, across processes)."""
-    import numpy as np
     from jax.sharding import Mesh
 
     devices = jax.devices()
@@ -478,7 +478,6 @@ def place(tree, shardings):
     """Put host arrays (e.g. a restored checkpoint, identical in every process) onto ``shardings``."""
     if shardings is None:
         return tree
-    import numpy as np
 
     def put(x, s):
         if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
