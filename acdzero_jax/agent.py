@@ -12,6 +12,7 @@ specify the content, and a fixed protocol keeps the action space that of the ori
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import chex
@@ -24,7 +25,7 @@ from acdzero_jax.envs.cc4 import obs_graph as G
 from acdzero_jax.envs.cc4.obs_flat import flat_observation
 from acdzero_jax.envs.cc4.state import BlueObservation
 from acdzero_jax.networks import AgentNetworks
-from acdzero_jax.search import SearchConfig, actor_policy, make_search, masked_logits
+from acdzero_jax.search import SearchConfig, actor_policy, make_search, masked_logits, root_outputs
 
 _ZONE_SLOTS = jnp.asarray(C.HOST_BLUE[None, :] == jnp.arange(C.N_BLUE)[:, None])  # [B, H]
 
@@ -49,6 +50,25 @@ def per_agent(tree):
     return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tree)
 
 
+def map_agents(networks: AgentNetworks, fn, params, views, *args):
+    """``jax.vmap(fn)(params, views, *args)`` over the leading agent axis of every argument.
+
+    ``views`` are per-agent observations ``[5, B, ...]``. When the networks take compact graphs
+    (``AgentNetworks.compact_graphs``), the one-subnet agents (0..3) get theirs
+    (``obs_graph.compact_graph``): the same outputs, with a third of the host-level work. Outputs
+    must have a leading agent axis (they are concatenated back in agent order).
+    """
+    if not (networks.compact_graphs and networks.observation == "graph"):
+        return jax.vmap(fn)(params, views, *args)
+    n = len(G.COMPACT_AGENTS)
+    head = functools.partial(jax.tree.map, lambda x: x[:n])
+    tail = functools.partial(jax.tree.map, lambda x: x[n:])
+    compact = jax.vmap(jax.vmap(G.compact_graph))(head(views))
+    small = jax.vmap(fn)(head(params), compact, *map(head, args))
+    big = jax.vmap(fn)(tail(params), tail(views), *map(tail, args))
+    return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), small, big)
+
+
 @chex.dataclass(frozen=True)
 class Decision:
     """What the agents did at one step, for a batch of environments (shapes [B, 5, ...])."""
@@ -61,6 +81,7 @@ class Decision:
     behaviour_logp: chex.Array  # f32[B, 5]: log pi_theta_old(action) (the actor at collection time)
     search_policy: chex.Array  # f32[B, 5, A] (the actor's own policy when no search runs)
     value: chex.Array  # f32[B, 5]: critic value (scaled)
+    deferred: chex.Array  # bool[B, 5]: idle, but beyond the search capacity: waits a step (Sleep)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,9 +91,10 @@ class ACDZeroAgents:
     messages: str = "summary"  # "summary" | "none"
     # Fraction of a batch's environments searched per agent and step (1.0: all). Below 1, each
     # agent's deciding environments are searched first, up to ``ceil(search_capacity * B)`` of them
-    # (a fixed size, so shapes stay static); deciding environments beyond that (rare when the
-    # capacity exceeds the decision rate, ~0.42 here) act with the actor, and their search policy
-    # target is the actor's own policy. Busy agents' searches are wasted work otherwise.
+    # (a fixed size, so shapes stay static), and only those are passed through the networks: busy
+    # agents' steps are no decision points and need neither search nor actor. Deciding agents
+    # beyond the capacity (rare when it exceeds the decision rate, ~0.3-0.5 in training) wait: they
+    # submit Sleep and decide at the next step (``Decision.deferred``; not a decision point).
     search_capacity: float = 1.0
 
     def views(self, obs: BlueObservation):
@@ -99,8 +121,10 @@ class ACDZeroAgents:
         views, valid, decision = self.views(obs)
         k_search, k_actor = jax.random.split(key)
         keys = jax.random.split(k_search, C.N_BLUE)
+        idle = decision
         if search:
             out = self._search(params, per_agent(views), per_agent(valid), per_agent(decision), keys, train)
+            decision = decision & out.searched.T
             # PPO's baseline is the critic's root value (not the search value), and its ratio is taken
             # against the actor at collection time (see train.py)
             actor_action = jax.random.categorical(k_actor, out.prior_logits, -1).astype(jnp.int32)
@@ -109,37 +133,48 @@ class ACDZeroAgents:
             logp = jnp.take_along_axis(jax.nn.log_softmax(out.prior_logits, -1), action[..., None], -1)[..., 0]
         else:
             act = actor_policy(self.networks)
-            action, logits, value = jax.vmap(lambda p, o, v, k: act(p, o, v, k, greedy=not train))(
-                params, per_agent(views), per_agent(valid), keys)
+            action, logits, value = map_agents(self.networks, lambda p, o, v, k: act(p, o, v, k, greedy=not train),
+                                               params, per_agent(views), per_agent(valid), keys)
             weights = jax.nn.softmax(logits, -1)
             logp = jnp.take_along_axis(jax.nn.log_softmax(logits, -1), action[..., None], -1)[..., 0]
         action, weights, logp, value = (per_agent(x) for x in (action, weights, logp, value))
         action = jnp.where(decision, action, G.SLEEP_ACTION)
         return Decision(flat_actions=G.graph_to_flat(action), messages=self._messages(obs), action=action,
-                        decision=decision, valid=valid, behaviour_logp=logp, search_policy=weights, value=value)
+                        decision=decision, valid=valid, behaviour_logp=logp, search_policy=weights, value=value,
+                        deferred=idle & ~decision)
 
     def _search(self, params, views, valid, decision, keys, train: bool):
         """Per-agent search over ``[5, B, ...]`` inputs -> SearchResult fields ``[5, B, ...]``."""
         run = make_search(self.networks, self.search_cfg)
-        search = jax.vmap(lambda p, o, v, k: run(p, o, v, k, train))
         n = valid.shape[1]
         m = n if self.search_capacity >= 1.0 else max(1, int(-(-self.search_capacity * n // 1)))
         if m >= n:
-            out = search(params, views, valid, keys)
+            out = map_agents(self.networks, lambda p, o, v, k: run(p, o, v, k, train), params, views, valid, keys)
             return _SearchResult(action=out.action, action_weights=out.action_weights, prior_logits=out.prior_logits,
                                  prior_value=out.prior_value, searched=jnp.ones(valid.shape[:2], bool))
-        logits, value = actor_logits(self.networks, params, views, valid)
         order = jnp.argsort(~decision, axis=1, stable=True)[:, :m]  # [5, m]: deciding environments first
 
         def pick(x):
             return jnp.take_along_axis(x, order.reshape(order.shape + (1,) * (x.ndim - 2)), axis=1)
 
-        out = search(params, jax.tree.map(pick, views), pick(valid), keys)
+        def one(p, o, v, k):
+            root, logits, value = root_outputs(self.networks, p, o, v)
+            return run.from_root(p, root, logits, value, v, k, train)
+
+        sub_valid = pick(valid)
+        out = map_agents(self.networks, one, params, jax.tree.map(pick, views), sub_valid, keys)
         rows = jnp.arange(C.N_BLUE)[:, None]
-        searched = jnp.zeros(valid.shape[:2], bool).at[rows, order].set(True)
-        action = jnp.zeros(valid.shape[:2], jnp.int32).at[rows, order].set(out.action)
-        weights = jax.nn.softmax(logits, -1).at[rows, order].set(out.action_weights)
-        return _SearchResult(action=action, action_weights=weights, prior_logits=logits, prior_value=value,
+        searched = jnp.zeros(valid.shape[:2], bool).at[rows, order].set(pick(decision))
+
+        def scatter(x, base=None):
+            base = jnp.zeros(valid.shape[:2] + x.shape[2:], x.dtype) if base is None else base
+            return base.at[rows, order].set(x)
+
+        # environments not searched are no decision points, so their fields are never used (the
+        # policy there is uniform over valid actions and the logits are zero)
+        uniform = valid / jnp.maximum(valid.sum(-1, keepdims=True), 1)
+        return _SearchResult(action=scatter(out.action), action_weights=scatter(out.action_weights, uniform),
+                             prior_logits=scatter(out.prior_logits), prior_value=scatter(out.prior_value),
                              searched=searched)
 
     def act(self, params, obs: BlueObservation, key, search: bool = False, greedy: bool = False,
@@ -161,16 +196,7 @@ class ACDZeroAgents:
 @chex.dataclass(frozen=True)
 class _SearchResult:
     action: chex.Array  # int32[5, B] (meaningful where ``searched``)
-    action_weights: chex.Array  # f32[5, B, A]: pi_mcts (the actor's policy where not searched)
-    prior_logits: chex.Array  # f32[5, B, A]: masked actor logits
+    action_weights: chex.Array  # f32[5, B, A]: pi_mcts (uniform over valid actions where not searched)
+    prior_logits: chex.Array  # f32[5, B, A]: masked actor logits (zero where not searched)
     prior_value: chex.Array  # f32[5, B]
-    searched: chex.Array  # bool[5, B]
-
-
-def actor_logits(networks: AgentNetworks, params, views, valid):
-    """Masked actor logits and values for per-agent batches: views ``[5, B, ...]`` -> [5, B, A]."""
-    def one(p, o, v):
-        root = jax.vmap(networks.represent, in_axes=(None, 0))(p, o)
-        logits, value = jax.vmap(networks.predict, in_axes=(None, 0, 0))(p, root.latent, root.keys)
-        return masked_logits(logits, v), value
-    return jax.vmap(one)(params, views, valid)
+    searched: chex.Array  # bool[5, B]: a decision was searched (the others are busy or deferred)

@@ -90,21 +90,33 @@ class AgentNetworks:
     predict: Callable[[Params, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
     dynamics: Callable[[Params, jax.Array, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
     config: NetworkConfig | None = None
+    # ``represent`` also takes the compact graphs of the one-subnet agents (obs_graph.compact_graph)
+    # and returns the same Root as for their full graphs; search and training then pass those
+    # (``agent.map_agents``). False for a fork's network unless it declares so.
+    compact_graphs: bool = False
 
 
 # ---------------------------------------------------------------------------------------------
 # Static action-layout tables (which key each graph action reads)
 # ---------------------------------------------------------------------------------------------
 _ACTION_VERB = jnp.asarray(G.GRAPH_ACTION_VERB)
-# index into [host keys (48) | pair keys (24) | zero key]
-_ACTION_KEY_SRC = jnp.asarray(np.where(G.GRAPH_ACTION_HOST >= 0, G.GRAPH_ACTION_HOST,
-                                       np.where(G.GRAPH_ACTION_PAIR >= 0, G.N_HOST + G.GRAPH_ACTION_PAIR,
-                                                G.N_HOST + G.N_PAIRS)))
+# The graph action layout (obs_graph): one block of N_HOST actions per host verb, one block of
+# N_PAIRS per pair verb, then Monitor and Sleep. The code below relies on it (checked here).
+_N_HV, _N_PV = len(G.HOST_VERBS), len(G.PAIR_VERBS)
+_HOST_END = _N_HV * G.N_HOST
+_PAIR_END = _HOST_END + _N_PV * G.N_PAIRS
+_TAIL_VERBS = (C.B_MONITOR, C.B_SLEEP)
+assert (G.GRAPH_ACTION_VERB == np.concatenate([np.repeat(G.HOST_VERBS, G.N_HOST), np.repeat(G.PAIR_VERBS, G.N_PAIRS),
+                                               _TAIL_VERBS])).all()
+assert (G.GRAPH_ACTION_HOST[:_HOST_END] == np.tile(np.arange(G.N_HOST), _N_HV)).all()
+assert (G.GRAPH_ACTION_PAIR[_HOST_END:_PAIR_END] == np.tile(np.arange(G.N_PAIRS), _N_PV)).all()
 
 
 def _action_keys(host_keys, pair_keys):
-    table = jnp.concatenate([host_keys, pair_keys, jnp.zeros((1, host_keys.shape[-1]), host_keys.dtype)], 0)
-    return table[_ACTION_KEY_SRC]
+    """Per-action keys ``[A, K]``: each host action reads its host's key, each pair action its pair's,
+    Monitor and Sleep a zero key (tiles of the target keys, in the layout above)."""
+    zeros = jnp.zeros((len(_TAIL_VERBS), host_keys.shape[-1]), host_keys.dtype)
+    return jnp.concatenate([jnp.tile(host_keys, (_N_HV, 1)), jnp.tile(pair_keys, (_N_PV, 1)), zeros], 0)
 
 
 def _masked_mean(x, mask, axis=0):
@@ -140,29 +152,31 @@ def typed_inputs(graph):
     nodes' one-hot(port) (x) [present, features] over each host's ports -- a sum over its incoming
     port edges with a fixed linear message -- is a reshape. The result is invariant to the order of
     a host's ports and of the hosts themselves (tested against ``jraph.segment_sum`` over the edges).
-    Returns ``(host_in f32[48, Fh], subnet_in f32[9, Fs])``.
+    Works on full and compact graphs (``obs_graph.layout_of``). Returns
+    ``(host_in f32[n_host, Fh], subnet_in f32[9, Fs])``.
     """
+    L = G.layout_of(graph)
     n = graph.nodes
     x, mask, kind = n["x"].astype(jnp.float32), n["mask"].astype(jnp.float32), n["kind"]
-    host_x = x[: G.N_HOST] * mask[: G.N_HOST, None]
-    host_kind = jax.nn.one_hot(kind[: G.N_HOST], G.KIND_SIZES[G.T_HOST]) * mask[: G.N_HOST, None]
-    pm = mask[G.PORT0:G.FILE0].reshape(G.N_HOST, G.PORTS_PER_HOST, 1)
-    ports = jnp.concatenate([pm, x[G.PORT0:G.FILE0, :5].reshape(G.N_HOST, G.PORTS_PER_HOST, 5) * pm], -1)
-    files = mask[G.FILE0:].reshape(G.N_HOST, G.FILES_PER_HOST)
-    host_in = jnp.concatenate([host_kind, host_x, ports.reshape(G.N_HOST, -1), files], -1)
-    sub_x = x[G.SUBNET0:G.PORT0]
-    subnet_in = jnp.concatenate([jax.nn.one_hot(kind[G.SUBNET0:G.PORT0], G.N_SUBNET), sub_x], -1)
+    host_x = x[: L.n_host] * mask[: L.n_host, None]
+    host_kind = jax.nn.one_hot(kind[: L.n_host], G.KIND_SIZES[G.T_HOST]) * mask[: L.n_host, None]
+    pm = mask[L.port0:L.file0].reshape(L.n_host, G.PORTS_PER_HOST, 1)
+    ports = jnp.concatenate([pm, x[L.port0:L.file0, :5].reshape(L.n_host, G.PORTS_PER_HOST, 5) * pm], -1)
+    files = mask[L.file0:].reshape(L.n_host, G.FILES_PER_HOST)
+    host_in = jnp.concatenate([host_kind, host_x, ports.reshape(L.n_host, -1), files], -1)
+    sub_x = x[L.subnet0:L.port0]
+    subnet_in = jnp.concatenate([jax.nn.one_hot(kind[L.subnet0:L.port0], G.N_SUBNET), sub_x], -1)
     return host_in, subnet_in
 
 
 def _pool(values, graph, edge_type: str, src0: int, dst0: int, n_dst: int, reduce: str = "sum"):
     """Aggregate sender values into receivers over the masked edges of one type.
 
-    The fixed graph layout puts each edge type in a contiguous range (``obs_graph.EDGE_RANGES``);
+    The fixed graph layout puts each edge type in a contiguous range (``layout_of(graph).edge_ranges``);
     ``values`` holds the sender nodes starting at node index ``src0`` and the result the
     ``n_dst`` receivers starting at ``dst0``.
     """
-    lo, hi = G.EDGE_RANGES[edge_type]
+    lo, hi = G.layout_of(graph).edge_ranges[edge_type]
     snd, rcv = graph.senders[lo:hi] - src0, graph.receivers[lo:hi] - dst0
     ok = graph.edges["mask"][lo:hi]
     msg = values[snd] * ok[:, None]
@@ -177,9 +191,15 @@ def _pool(values, graph, edge_type: str, src0: int, dst0: int, n_dst: int, reduc
 
 
 def _pair_edges(graph):
-    lo, hi = G.EDGE_RANGES["pair"]
-    return (graph.senders[lo:hi] - G.SUBNET0, graph.receivers[lo:hi] - G.SUBNET0, graph.edges["mask"][lo:hi],
+    L = G.layout_of(graph)
+    lo, hi = L.edge_ranges["pair"]
+    return (graph.senders[lo:hi] - L.subnet0, graph.receivers[lo:hi] - L.subnet0, graph.edges["mask"][lo:hi],
             graph.edges["x"][lo:hi].astype(jnp.float32))
+
+
+def _pad_rows(x, n):
+    """Zero rows up to ``n`` (keys of the host / pair slots a compact graph leaves out)."""
+    return x if x.shape[0] == n else jnp.concatenate([x, jnp.zeros((n - x.shape[0],) + x.shape[1:], x.dtype)])
 
 
 class HierarchicalGNN(nn.Module):
@@ -189,24 +209,24 @@ class HierarchicalGNN(nn.Module):
 
     @nn.compact
     def __call__(self, graph) -> Root:
-        H, cfg = self.cfg.hidden, self.cfg
-        host_mask = graph.nodes["mask"][: G.N_HOST]
+        H, cfg, L = self.cfg.hidden, self.cfg, G.layout_of(graph)
+        host_mask = graph.nodes["mask"][: L.n_host]
         host_in, subnet_in = typed_inputs(graph)
         # Stage 1 (intra-entity): each host with its pooled ports and files.
         hosts = MLP((H, H), activate_last=True)(host_in)  # absent hosts are masked by every pooling below
         # Stage 2 (inter-subnet): hosts pooled (mean and max) into their subnet ...
-        h_mean = _pool(hosts, graph, "host->subnet", 0, G.SUBNET0, G.N_SUBNET, "mean")
-        h_max = _pool(hosts, graph, "host->subnet", 0, G.SUBNET0, G.N_SUBNET, "max")
+        h_mean = _pool(hosts, graph, "host->subnet", 0, L.subnet0, G.N_SUBNET, "mean")
+        h_max = _pool(hosts, graph, "host->subnet", 0, L.subnet0, G.N_SUBNET, "max")
         sub = MLP((H, H), activate_last=True)(jnp.concatenate([subnet_in, h_mean, h_max], -1))
         # ... message passing between subnets along the wiring and the Block/Allow pair edges ...
         p_snd, p_rcv, p_ok, pair_feat = _pair_edges(graph)
         for _ in range(cfg.subnet_rounds):
-            wired = _pool(sub, graph, "subnet-subnet", G.SUBNET0, G.SUBNET0, G.N_SUBNET, "mean")
+            wired = _pool(sub, graph, "subnet-subnet", L.subnet0, L.subnet0, G.N_SUBNET, "mean")
             pmsg = nn.Dense(H)(jnp.concatenate([sub[p_snd], pair_feat], -1)) * p_ok[:, None]
             paired = jraph.segment_sum(pmsg, p_rcv, G.N_SUBNET)
             sub = MLP((H, H), activate_last=True)(jnp.concatenate([sub, wired, paired], -1))
         # ... and the subnet context flows back to the hosts.
-        ctx = _pool(sub, graph, "subnet->host", G.SUBNET0, 0, G.N_HOST)
+        ctx = _pool(sub, graph, "subnet->host", L.subnet0, 0, L.n_host)
         hosts = MLP((H, H), activate_last=True)(jnp.concatenate([hosts, ctx], -1))
 
         pooled = jnp.concatenate([_masked_mean(hosts, host_mask), _masked_max(hosts, host_mask), sub.mean(0),
@@ -214,7 +234,7 @@ class HierarchicalGNN(nn.Module):
         latent = MLP((H, cfg.latent))(pooled)
         host_keys = nn.Dense(cfg.key)(hosts)
         pair_keys = nn.Dense(cfg.key)(nn.relu(nn.Dense(H)(jnp.concatenate([sub[p_snd], sub[p_rcv], pair_feat], -1))))
-        return Root(latent, _action_keys(host_keys, pair_keys))
+        return Root(latent, _action_keys(_pad_rows(host_keys, G.N_HOST), _pad_rows(pair_keys, G.N_PAIRS)))
 
 
 class PlainGCN(nn.Module):
@@ -229,26 +249,26 @@ class PlainGCN(nn.Module):
 
     @nn.compact
     def __call__(self, graph) -> Root:
-        H, cfg = self.cfg.hidden, self.cfg
-        host_mask = graph.nodes["mask"][: G.N_HOST]
+        H, cfg, L = self.cfg.hidden, self.cfg, G.layout_of(graph)
+        host_mask = graph.nodes["mask"][: L.n_host]
         host_in, subnet_in = typed_inputs(graph)
-        x = jnp.concatenate([nn.Dense(H)(host_in) * host_mask[:, None], nn.Dense(H)(subnet_in)], 0)  # [57, H]
-        lo, hi = G.EDGE_RANGES["host->subnet"][0], G.EDGE_RANGES["subnet-subnet"][1]
+        x = jnp.concatenate([nn.Dense(H)(host_in) * host_mask[:, None], nn.Dense(H)(subnet_in)], 0)  # [hosts + 9, H]
+        lo, hi = L.edge_ranges["host->subnet"][0], L.edge_ranges["subnet-subnet"][1]
         snd, rcv = graph.senders[lo:hi], graph.receivers[lo:hi]
         ok = graph.edges["mask"][lo:hi].astype(jnp.float32)[:, None]
-        n = G.N_HOST + G.N_SUBNET
+        n = L.n_host + G.N_SUBNET
         deg = jraph.segment_sum(ok[:, 0], rcv, n) + 1.0
         node_mask = jnp.concatenate([host_mask, jnp.ones(G.N_SUBNET, bool)])[:, None]
         for _ in range(self.rounds):
             msg = jraph.segment_sum(nn.relu(x)[snd] * ok, rcv, n)
             x = nn.Dense(H)((nn.relu(x) + msg) / deg[:, None]) * node_mask
         x = nn.relu(x)
-        hosts, sub = x[: G.N_HOST], x[G.N_HOST:]
+        hosts, sub = x[: L.n_host], x[L.n_host:]
         pooled = jnp.concatenate([_masked_mean(hosts, host_mask), sub.mean(0), graph.globals.reshape(-1)], -1)
         latent = MLP((H, cfg.latent))(pooled)
         p_snd, p_rcv, _, pair_feat = _pair_edges(graph)
         pair_keys = nn.Dense(cfg.key)(jnp.concatenate([sub[p_snd], sub[p_rcv], pair_feat], -1))
-        return Root(latent, _action_keys(nn.Dense(cfg.key)(hosts), pair_keys))
+        return Root(latent, _action_keys(_pad_rows(nn.Dense(cfg.key)(hosts), G.N_HOST), _pad_rows(pair_keys, G.N_PAIRS)))
 
 
 class FlatMLP(nn.Module):
@@ -289,17 +309,34 @@ class Dynamics(nn.Module):
 
 
 class Prediction(nn.Module):
-    """Policy logits scored per action target (bilinear in latent and key) and a value."""
+    """Policy logits scored per action target (bilinear in latent and key) and a value.
+
+    ``logits[a] = <q[verb(a)], key[a]> / sqrt(K) + b[verb(a)]`` with ``q, b`` linear in the latent.
+    Computed block by block of the action layout (no per-action gather of ``q``). ``tied_keys``:
+    the keys of actions with the same target are equal (``_action_keys``), so only the first block
+    of each kind is read -- what the GNN/GCN representations produce; the flat MLP's learnt keys are
+    per action (``tied_keys=False``).
+    """
 
     cfg: NetworkConfig
+    tied_keys: bool = True
 
     @nn.compact
     def __call__(self, latent, keys):
         K = keys.shape[-1]
-        query = nn.Dense(C.N_BLUE_VERBS * K)(latent).reshape(C.N_BLUE_VERBS, K)
+        query = nn.Dense(C.N_BLUE_VERBS * K)(latent).reshape(C.N_BLUE_VERBS, K) / jnp.sqrt(K)
         bias = nn.Dense(C.N_BLUE_VERBS)(latent)
-        verb = _ACTION_VERB
-        logits = (query[verb] * keys).sum(-1) / jnp.sqrt(K) + bias[verb]
+        q_host, q_pair = query[np.array(G.HOST_VERBS)], query[np.array(G.PAIR_VERBS)]
+        if self.tied_keys:
+            host = (keys[None, :G.N_HOST] * q_host[:, None]).sum(-1)  # [host verbs, hosts]
+            pair = (keys[None, _HOST_END:_HOST_END + G.N_PAIRS] * q_pair[:, None]).sum(-1)
+        else:
+            host = jnp.einsum("vhk,vk->vh", keys[:_HOST_END].reshape(_N_HV, G.N_HOST, K), q_host)
+            pair = jnp.einsum("vpk,vk->vp", keys[_HOST_END:_PAIR_END].reshape(_N_PV, G.N_PAIRS, K), q_pair)
+        tail = (keys[_PAIR_END:] * query[np.array(_TAIL_VERBS)]).sum(-1)
+        host = host + bias[np.array(G.HOST_VERBS)][:, None]
+        pair = pair + bias[np.array(G.PAIR_VERBS)][:, None]
+        logits = jnp.concatenate([host.reshape(-1), pair.reshape(-1), tail + bias[np.array(_TAIL_VERBS)]])
         value = MLP((self.cfg.head_hidden, 1))(latent)[0]
         return logits, value
 
@@ -313,7 +350,7 @@ class ACDZeroNet(nn.Module):
         rep = {"gnn": HierarchicalGNN, "gcn": PlainGCN, "mlp": FlatMLP}[self.cfg.representation]
         self.representation = rep(self.cfg)
         self.dynamics_net = Dynamics(self.cfg)
-        self.prediction = Prediction(self.cfg)
+        self.prediction = Prediction(self.cfg, tied_keys=self.cfg.representation != "mlp")
 
     def __call__(self, obs):  # used for init: touches every submodule
         root = self.representation(obs)
@@ -358,6 +395,7 @@ def make_networks(cfg: NetworkConfig) -> AgentNetworks:
         predict=lambda p, latent, keys: net.apply(p, latent, keys, method=ACDZeroNet.predict),
         dynamics=lambda p, latent, keys, a: net.apply(p, latent, keys, a, method=ACDZeroNet.dynamics),
         config=cfg,
+        compact_graphs=kind == "graph",
     )
 
 

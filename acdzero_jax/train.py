@@ -29,6 +29,7 @@ in scaled units (``reward_scale`` x the team reward).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -37,7 +38,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from acdzero_jax.agent import ACDZeroAgents
+from acdzero_jax.agent import ACDZeroAgents, map_agents
 from acdzero_jax.dqn import DQNConfig
 from acdzero_jax.envs.cc4 import CC4Config, CC4Env
 from acdzero_jax.envs.cc4 import constants as C
@@ -81,6 +82,11 @@ class TrainConfig:
     warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
     messages: str = "summary"  # summary | none
     search_capacity: float = 1.0  # fraction of environments searched per agent and step (agent.py)
+    # fraction of each agent's T x E rollout samples fed to the optimiser per epoch (1.0: all, in
+    # minibatches of whole environments). Below 1: the agent's decision points first, in random order
+    # and spread evenly over the minibatches, busy steps (zero weight) filling up; decisions beyond it
+    # are left out of that epoch (a fresh random subset each epoch; metric ``update_dropped_frac``)
+    update_capacity: float = 1.0
     devices: int = 1  # data parallelism: shard the environments over this many devices (0 = all)
 
     def __post_init__(self):
@@ -97,8 +103,9 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be >= 1")
         if self.unroll_steps < 0:
             raise ValueError("TrainConfig.unroll_steps must be >= 0")
-        if not 0.0 < self.search_capacity <= 1.0:
-            raise ValueError(f"TrainConfig.search_capacity must be in (0, 1], got {self.search_capacity}")
+        for name in ("search_capacity", "update_capacity"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"TrainConfig.{name} must be in (0, 1], got {getattr(self, name)}")
         if self.act_with not in ("search", "actor"):
             raise ValueError(f"TrainConfig.act_with must be 'search' or 'actor', got {self.act_with!r}")
         if not 0.0 <= self.warmup < 1.0:
@@ -143,6 +150,7 @@ class Transition(NamedTuple):
     value: jax.Array  # f32[E, 5]
     reward: jax.Array  # f32[E]: team reward (raw)
     done: jax.Array  # bool[E]: episode ended at this step
+    deferred: jax.Array  # bool[E, 5]: idle but beyond the search capacity (waited a step)
 
 
 @struct.dataclass
@@ -239,7 +247,7 @@ def distill_kl(pi, logp_all, w):
     return (kl * w).sum() / jnp.maximum(w.sum(), 1.0)
 
 
-def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks):
+def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
     """``loss_fn(params, agent, minibatch) -> (loss, info)`` for one agent (vmapped by the update).
 
     ``minibatch`` = (obs [M], action, decision, valid, logp_old, pi, advantage, value target,
@@ -249,7 +257,8 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks):
 
     def view(obs, agent):
         if nets.observation == "graph":
-            return G.agent_graph(obs, agent)
+            graph = G.agent_graph(obs, agent)
+            return G.compact_graph(graph) if compact else graph
         return flat_observation(obs)[agent].astype(jnp.float32)
 
     def err(x):
@@ -331,7 +340,8 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         done_scores = (done_scores[0] + jnp.where(done, ep_score, 0.0).sum(), done_scores[1] + done.sum())
         ep_score = jnp.where(done, 0.0, ep_score)
         tr = Transition(obs=obs, action=d.action, decision=d.decision, valid=d.valid, logp=d.behaviour_logp,
-                        pi=d.search_policy, value=d.value, reward=ts2.reward, done=done)
+                        pi=d.search_policy, value=d.value, reward=ts2.reward, done=done,
+                        deferred=d.deferred)
         return (params, env_state, ts2, ep_score, done_scores, act_search), tr
 
     def critic(params, obs):
@@ -341,10 +351,35 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
             root = jax.vmap(nets.represent, in_axes=(None, 0))(p, v)
             return jax.vmap(nets.predict, in_axes=(None, 0, 0))(p, root.latent, root.keys)[1]
 
-        return jax.vmap(one)(params, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), views)).T  # [E, 5]
+        return map_agents(nets, one, params, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), views)).T  # [E, 5]
 
     loss_fn = make_loss_fn(cfg, nets)  # distill_coef scaled per update by the warm-up (``ramp``)
-    grad_fn = jax.vmap(jax.grad(loss_fn, has_aux=True), in_axes=(0, 0, (None,) + (0,) * 11 + (None,)))
+    # the one-subnet agents' losses read their compact graphs (see agent.map_agents)
+    split = nets.compact_graphs and nets.observation == "graph"
+    loss_compact = make_loss_fn(cfg, nets, compact=True) if split else None
+
+    def grad_fn(params, minibatch, shared_obs: bool = True):
+        """Per-agent gradients and infos (leading agent axis) of ``loss_fn`` on a minibatch whose
+        observations are shared by the agents (``[M]``) or their own (``[5, M]``)."""
+        axes = (0, 0, (None if shared_obs else 0,) + (0,) * 11 + (None,))
+        agents = jnp.arange(C.N_BLUE)
+        grad = lambda f: jax.vmap(jax.grad(f, has_aux=True), in_axes=axes)  # noqa: E731
+        if not split:
+            return grad(loss_fn)(params, agents, minibatch)
+
+        def part(sl):
+            cut = functools.partial(jax.tree.map, lambda x: x[sl])
+            mb = tuple(x if (i == 0 and shared_obs) or i == len(minibatch) - 1 else cut(x)
+                       for i, x in enumerate(minibatch))
+            return cut(params), agents[sl], mb
+
+        n = len(G.COMPACT_AGENTS)
+        small, big = grad(loss_compact)(*part(slice(0, n))), grad(loss_fn)(*part(slice(n, None)))
+        return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), small, big)
+
+    n_samples = T * E
+    # samples per agent and epoch when compacting (a multiple of the minibatch count)
+    m_update = -(-int(np.ceil(cfg.update_capacity * n_samples)) // cfg.n_minibatches) * cfg.n_minibatches
 
     def collect(runner: RunnerState):
         """Rollout + returns: ``(runner', batch, stats)``; ``batch`` feeds :func:`optimise`."""
@@ -374,20 +409,30 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         batch = (traj.obs, pa(traj.action), pa(dec), pa(traj.valid), pa(traj.logp), pa(traj.pi), pa(adv_n),
                  pa(tgt), pk(u_act), pk(u_rew), pk(u_val), pk(u_ok), ramp)
         stats = {"episodes": n_done, "score_sum": score_sum, "decisions": dec.sum(), "decision_frac": w.mean(),
+                 "deferred_frac": traj.deferred.mean(),
                  "mean_reward": traj.reward.mean(), "value_mean": (traj.value * w).sum() / jnp.maximum(w.sum(), 1)}
         runner = runner.replace(env_state=env_state, timestep=ts, key=key, env_steps=runner.env_steps + T * E,
                                 ep_score=ep_score)
         return runner, batch, stats
 
+    def sgd_step(carry, grads_info):
+        params, opt_state = carry
+        grads, info = grads_info
+        updates, opt_state = jax.vmap(tx.update)(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        info["grad_norm"] = jax.vmap(optax.tree.norm)(grads)
+        return (params, opt_state), info
+
     def optimise(params, opt_state, batch, key):
-        """``n_epochs`` x ``n_minibatches`` optax steps on a batch (minibatches split the envs)."""
+        """``n_epochs`` x ``n_minibatches`` optax steps on a batch (see ``TrainConfig.update_capacity``)."""
         data, ramp = batch[:-1], batch[-1]
+        if m_update < n_samples:
+            return optimise_compacted(params, opt_state, data, ramp, key)
 
         def epoch(carry, key):
             perm = jax.random.permutation(key, E).reshape(cfg.n_minibatches, -1)
 
             def minibatch(carry, idx):
-                params, opt_state = carry
                 obs = jax.tree.map(lambda x: jnp.take(x, idx, axis=1), data[0])
                 obs = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), obs)
                 # [5, T, Emb, ...] -> [5, M, ...]; unroll fields [5, K, T, Emb] -> [5, K, M]
@@ -395,16 +440,39 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
                 per_agent = [x.reshape(x.shape[:1] + (-1,) + x.shape[3:]) for x in per_agent]
                 unroll = [jnp.take(x, idx, axis=3) for x in data[8:]]
                 unroll = [x.reshape(x.shape[:2] + (-1,)) for x in unroll]
-                grads, info = grad_fn(params, jnp.arange(C.N_BLUE), (obs, *per_agent, *unroll, ramp))
-                updates, opt_state = jax.vmap(tx.update)(grads, opt_state, params)
-                params = optax.apply_updates(params, updates)
-                info["grad_norm"] = jax.vmap(optax.tree.norm)(grads)
-                return (params, opt_state), info
+                return sgd_step(carry, grad_fn(carry[0], (obs, *per_agent, *unroll, ramp)))
 
             return jax.lax.scan(minibatch, carry, perm)
 
         (params, opt_state), infos = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, cfg.n_epochs))
         return params, opt_state, jax.tree.map(lambda x: x.mean(), infos)
+
+    def optimise_compacted(params, opt_state, data, ramp, key):
+        """Minibatches of each agent's own samples, decision points first (``update_capacity`` < 1)."""
+        obs = jax.tree.map(lambda x: x.reshape((n_samples,) + x.shape[2:]), data[0])  # [N, ...]
+        per_agent = [x.reshape((C.N_BLUE, n_samples) + x.shape[3:]) for x in data[1:8]]  # [5, N, ...]
+        unroll = [x.reshape(x.shape[:2] + (n_samples,)) for x in data[8:]]  # [5, K, N]
+        dec = per_agent[1]
+
+        def epoch(carry, key):
+            u = jax.random.uniform(key, dec.shape)
+            order = jnp.argsort(jnp.where(dec, u, 1.0 + u), axis=1)[:, :m_update]  # [5, M_update]
+            # sample j goes to minibatch j mod n_minibatches: decisions spread evenly
+            mbs = order.reshape(C.N_BLUE, -1, cfg.n_minibatches).transpose(2, 0, 1)  # [n_mb, 5, M]
+
+            def minibatch(carry, idx):
+                pa = [jnp.take_along_axis(x, idx.reshape(idx.shape + (1,) * (x.ndim - 2)), axis=1) for x in per_agent]
+                ur = [jnp.take_along_axis(x, idx[:, None, :], axis=2) for x in unroll]
+                mb = (jax.tree.map(lambda x: x[idx], obs), *pa, *ur, ramp)
+                return sgd_step(carry, grad_fn(carry[0], mb, shared_obs=False))
+
+            return jax.lax.scan(minibatch, carry, mbs)
+
+        (params, opt_state), infos = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, cfg.n_epochs))
+        infos = jax.tree.map(lambda x: x.mean(), infos)
+        n_dec = dec.sum(1)
+        infos["update_dropped_frac"] = jnp.maximum(n_dec - m_update, 0).sum() / jnp.maximum(n_dec.sum(), 1)
+        return params, opt_state, infos
 
     def update(runner: RunnerState):
         k_opt, k_next = jax.random.split(runner.key)

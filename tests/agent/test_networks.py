@@ -79,3 +79,68 @@ def test_gnn_is_invariant_to_host_permutations(servers, users, seed):
         if OBS.host_exists[slot] and C.HOST_SUBNET[slot] == C.PAZ:
             src = slots.index(int(perm[slot]))
             np.testing.assert_allclose(k2[G.GRAPH_ACTION_HOST == h][0], k1[G.GRAPH_ACTION_HOST == src][0], atol=1e-5)
+
+
+@pytest.mark.parametrize("rep", ["gnn", "mlp"])
+def test_prediction_equals_the_per_action_bilinear_score(rep):
+    nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], representation=rep))
+    params = nets.init(jax.random.key(3))
+    view = jax.tree.map(lambda x: x[2], agent_observations(OBS, nets.observation))
+    root = nets.represent(params, view)
+    logits, _ = nets.predict(params, root.latent, root.keys)
+    p = params["params"]["prediction"]
+    K = root.keys.shape[-1]
+    query = (root.latent @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"]).reshape(C.N_BLUE_VERBS, K)
+    bias = root.latent @ p["Dense_1"]["kernel"] + p["Dense_1"]["bias"]
+    verb = G.GRAPH_ACTION_VERB
+    expected = (query[verb] * root.keys).sum(-1) / np.sqrt(K) + bias[verb]
+    np.testing.assert_allclose(np.asarray(logits), np.asarray(expected), rtol=1e-5, atol=1e-5)
+    if rep == "gnn":  # keys of actions on the same target are tied (what tied_keys relies on)
+        hosts = np.asarray(root.keys[:G.N_HOST])
+        for v in range(len(G.HOST_VERBS)):
+            np.testing.assert_array_equal(np.asarray(root.keys[v * G.N_HOST:(v + 1) * G.N_HOST]), hosts)
+
+
+@pytest.mark.parametrize("rep", ["gnn", "gcn"])
+def test_compact_graphs_give_the_same_root_as_full_graphs(rep):
+    """Agents 0..3 defend one subnet: dropping their padding slots changes no output that matters."""
+    from acdzero_jax.envs.cc4.wrappers import VecCC4
+
+    nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], representation=rep))
+    assert nets.compact_graphs
+    params = nets.init(jax.random.key(5))
+    _, ts = VecCC4(CC4Env(), 3).reset(jax.random.key(9))
+    obs = jax.tree.map(lambda x: x[1], ts.observation)
+    obs = obs.replace(proc_event=obs.proc_event.at[3].set(True), net_event=obs.net_event.at[20].set(True))
+    valid = G.graph_action_mask(obs)
+    for agent in G.COMPACT_AGENTS:
+        full = G.agent_graph(obs, agent)
+        small = G.compact_graph(full)
+        layout = G.layout_of(small)
+        assert (layout.n_host, layout.n_pairs) == (16, 8) and small.nodes["mask"].shape == (layout.n_nodes,)
+        # every existing node and unmasked edge survives
+        assert int(small.nodes["mask"].sum()) == int(full.nodes["mask"].sum())
+        assert int(small.edges["mask"].sum()) == int(full.edges["mask"].sum())
+        r1, r2 = nets.represent(params, full), nets.represent(params, small)
+        np.testing.assert_allclose(np.asarray(r2.latent), np.asarray(r1.latent), rtol=1e-5, atol=1e-6)
+        l1, v1 = nets.predict(params, r1.latent, r1.keys)
+        l2, v2 = nets.predict(params, r2.latent, r2.keys)
+        ok = np.asarray(valid[agent])
+        np.testing.assert_allclose(np.asarray(l2)[ok], np.asarray(l1)[ok], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(float(v2), float(v1), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="layout"):
+        G.layout_of(jax.tree.map(lambda x: x[..., :100] if x.ndim else x, G.agent_graph(obs, 4)))
+
+
+def test_map_agents_equals_a_plain_vmap():
+    from acdzero_jax.agent import map_agents
+
+    params = jax.vmap(NETS.init)(jax.random.split(jax.random.key(6), 5))
+    views = jax.tree.map(lambda x: x[:, None], G.graph_observation(OBS))  # [5, 1, ...]
+
+    def value(p, v):
+        root = jax.vmap(NETS.represent, in_axes=(None, 0))(p, v)
+        return jax.vmap(NETS.predict, in_axes=(None, 0, 0))(p, root.latent, root.keys)[1]
+
+    np.testing.assert_allclose(np.asarray(map_agents(NETS, value, params, views)),
+                               np.asarray(jax.vmap(value)(params, views)), rtol=1e-5, atol=1e-6)

@@ -100,11 +100,51 @@ def test_search_capacity_searches_deciding_environments_first():
     assert bool(a.searched.all())
     searched = np.asarray(b.searched)
     dec = np.asarray(pa(decision))
-    assert (searched.sum(1) == B // 2).all()
-    # deciding environments are searched first: either all of them are, or only deciding ones are
-    for i in range(5):
-        assert searched[i][dec[i]].all() or dec[i][searched[i]].all()
-    np.testing.assert_allclose(np.asarray(b.prior_logits), np.asarray(a.prior_logits), rtol=1e-5, atol=1e-5)
+    assert not (searched & ~dec).any()  # only decisions are searched ...
+    # ... as many as fit: min(deciding, capacity) per agent, the others wait a step
+    np.testing.assert_array_equal(searched.sum(1), np.minimum(dec.sum(1), B // 2))
+    s = searched
+    np.testing.assert_allclose(np.asarray(b.prior_logits)[s], np.asarray(a.prior_logits)[s], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(b.prior_value)[s], np.asarray(a.prior_value)[s], rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.asarray(b.action_weights).sum(-1), 1.0, rtol=1e-5)
     w = np.asarray(b.action_weights)
     assert not (w[~np.asarray(pa(valid))] > 0).any()  # masked actions get no weight, searched or not
+    # through decide(): deferred agents submit Sleep and are no decision points
+    d = jax.jit(lambda p, k: part.decide(p, obs, k, search=True, train=True))(params5, jax.random.key(4))
+    idle = ~np.asarray(obs.busy)
+    np.testing.assert_array_equal(np.asarray(d.decision) | np.asarray(d.deferred), idle)
+    assert not (np.asarray(d.decision) & np.asarray(d.deferred)).any()
+    assert (np.asarray(d.action)[np.asarray(d.deferred)] == G.SLEEP_ACTION).all()
+    np.testing.assert_array_equal(np.asarray(d.decision).sum(0), np.minimum(idle.sum(0), B // 2))
+
+
+@pytest.mark.parametrize("train", [True, False])
+def test_candidate_search_equals_full_gumbel_search(train):
+    """With num_simulations <= max_num_considered_actions < num_candidates, restricting the tree to
+    the candidates gives mctx.gumbel_muzero_policy's action and policy (candidate_gumbel_policy)."""
+    base = dict(num_simulations=8, max_num_considered_actions=8, gumbel_value_scale=0.05)
+    for i in range(3):
+        key = jax.random.key(40 + i)
+        full = run("gumbel", train, key, **base)
+        cand = run("gumbel", train, key, num_candidates=12, **base)
+        np.testing.assert_array_equal(np.asarray(cand.action), np.asarray(full.action))
+        np.testing.assert_allclose(np.asarray(cand.action_weights), np.asarray(full.action_weights), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(cand.root_value), np.asarray(full.root_value), rtol=1e-5, atol=1e-6)
+        assert np.asarray(cand.tree.children_visits).shape[-1] == 12
+
+
+def test_candidate_search_with_deeper_trees_stays_valid():
+    # more simulations than considered actions: trajectories below the root use candidates only
+    out = run("gumbel", True, jax.random.key(5), num_simulations=24, max_num_considered_actions=4, num_candidates=8)
+    mask = np.asarray(MASK)
+    assert mask[np.arange(B), np.asarray(out.action)].all()
+    assert (np.asarray(out.action_weights)[~mask] == 0).all()
+    np.testing.assert_allclose(np.asarray(out.action_weights).sum(1), 1.0, rtol=1e-5)
+    assert int(np.asarray(out.tree.node_visits)[:, 0].min()) == 25
+
+
+def test_candidate_config_is_checked():
+    with pytest.raises(ValueError, match="gumbel"):
+        SearchConfig(policy="muzero", num_candidates=32)
+    with pytest.raises(ValueError, match="exceed"):
+        SearchConfig(policy="gumbel", num_candidates=16, max_num_considered_actions=16)

@@ -98,13 +98,37 @@ def test_vmap_over_agents_equals_each_agent_alone():
     per_agent = [x.reshape(x.shape[:1] + (-1,) + x.shape[3:]) for x in data[1:8]]
     unroll = [x.reshape(x.shape[:2] + (-1,)) for x in data[8:]]
     mb = (obs, *per_agent, *unroll, ramp)
-    grads, _ = jax.jit(TRAIN.grad_fn)(runner.params, jnp.arange(5), mb)
+    grads, _ = jax.jit(TRAIN.grad_fn)(runner.params, mb)
     one = jax.jit(jax.grad(TRAIN.loss_fn, has_aux=True), static_argnums=1)
     for i in (0, 4):
         mb_i = (obs, *[x[i] for x in per_agent], *[x[i] for x in unroll], ramp)
         g_i, _ = one(jax.tree.map(lambda x: x[i], runner.params), i, mb_i)
         jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a[i]), np.asarray(b), rtol=2e-4, atol=1e-6),
                      grads, g_i)
+
+
+def test_compacted_update_equals_the_full_batch_update_when_every_decision_fits():
+    # one epoch, one minibatch: leaving out only busy (zero-weight) samples changes nothing
+    full_cfg = dataclasses.replace(SMOKE, n_minibatches=1)
+    _, _, full = make_train(full_cfg)
+    runner = jax.jit(INIT)(jax.random.key(5))
+    runner, batch, _ = jax.jit(full.collect)(runner)
+    dec = np.asarray(batch[2]).reshape(5, -1)  # [5, T * E]
+    most, n = int(dec.sum(1).max()), dec.shape[1]
+    assert most < n, "every sample is a decision: nothing to compact (choose another seed)"
+    _, _, compact = make_train(dataclasses.replace(full_cfg, update_capacity=(most + 0.5) / n))
+    key = jax.random.key(6)
+    p1, _, m1 = jax.jit(full.optimise)(runner.params, runner.opt_state, batch, key)
+    p2, _, m2 = jax.jit(compact.optimise)(runner.params, runner.opt_state, batch, key)
+    assert float(m2["update_dropped_frac"]) == 0.0
+    np.testing.assert_allclose(float(m2["loss"]), float(m1["loss"]), rtol=1e-4)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-6), p1, p2)
+    # below the decision count, some decisions are left out of the epoch (and reported)
+    _, _, small = make_train(dataclasses.replace(SMOKE, update_capacity=0.25))
+    p3, _, m3 = jax.jit(small.optimise)(runner.params, runner.opt_state, batch, key)
+    expected = np.maximum(dec.sum(1) - int(np.ceil(0.25 * n / 2) * 2), 0).sum() / dec.sum()
+    np.testing.assert_allclose(float(m3["update_dropped_frac"]), expected, rtol=1e-6)
+    chex.assert_tree_all_finite(p3)
 
 
 @pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo"])
@@ -141,6 +165,8 @@ def test_config_validation():
         TrainConfig(algo="sac")
     with pytest.raises(ValueError, match="divisible"):
         TrainConfig(n_envs=5, n_minibatches=2)
+    with pytest.raises(ValueError, match="update_capacity"):
+        TrainConfig(update_capacity=0.0)
     with pytest.raises(ValueError, match="ablations"):
         TrainConfig(algo="ppo_flat", ablate="no_distill")
     r = TrainConfig(ablate="fixed_c1").resolved()

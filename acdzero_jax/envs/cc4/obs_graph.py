@@ -44,6 +44,8 @@ it does not depend on the agent being busy -- the simulator discards busy submis
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import jraph
@@ -293,3 +295,84 @@ def agent_graph(obs: BlueObservation, agent) -> jraph.GraphsTuple:
         senders=senders, receivers=receivers, globals=g[None, :],
         n_node=jnp.full((1,), N_NODES, jnp.int32), n_edge=jnp.full((1,), N_EDGES, jnp.int32),
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Compact graphs (agents defending one subnet)
+# --------------------------------------------------------------------------------------------
+# Agents 0..3 defend one subnet: only their first 16 host nodes and 8 pair edges can ever exist
+# (the other 32 hosts, their ports and files, and 16 pairs are padding, masked in every graph).
+# ``compact_graph`` drops that padding -- the same graph, with every node and edge that can exist,
+# in the same layout with fewer host slots -- so a network that reads its sizes from the graph
+# (``layout_of``) does a third of the host-level work for these agents.
+class GraphLayout(NamedTuple):
+    n_host: int
+    n_pairs: int
+    subnet0: int
+    port0: int
+    file0: int
+    n_nodes: int
+    edge_ranges: dict  # edge type -> (first, end)
+
+
+def graph_layout(n_host: int = N_HOST, n_pairs: int = N_PAIRS) -> GraphLayout:
+    n_links = EDGE_RANGES["subnet-subnet"][1] - EDGE_RANGES["subnet-subnet"][0]
+    sizes = dict(zip(EDGE_TYPES, (PORTS_PER_HOST * n_host, FILES_PER_HOST * n_host, n_host, n_host, n_links, n_pairs)))
+    ranges, lo = {}, 0
+    for name in EDGE_TYPES:
+        ranges[name] = (lo, lo + sizes[name])
+        lo += sizes[name]
+    subnet0 = n_host
+    port0 = subnet0 + N_SUBNET
+    file0 = port0 + PORTS_PER_HOST * n_host
+    return GraphLayout(n_host, n_pairs, subnet0, port0, file0, file0 + FILES_PER_HOST * n_host, ranges)
+
+
+LAYOUT = graph_layout()
+assert LAYOUT.edge_ranges == EDGE_RANGES and LAYOUT.n_nodes == N_NODES
+COMPACT_AGENTS = tuple(a for a in range(C.N_BLUE) if len(C.BLUE_SUBNETS[a]) == 1)  # (0, 1, 2, 3)
+COMPACT_LAYOUT = graph_layout(C.SLOTS_PER_SUBNET, int(PAIR_VALID[list(COMPACT_AGENTS)].sum(1).max()))
+assert COMPACT_AGENTS == tuple(range(len(COMPACT_AGENTS)))  # a prefix of the agents
+assert not (AGENT_SLOTS[list(COMPACT_AGENTS), COMPACT_LAYOUT.n_host:] >= 0).any()
+assert not PAIR_VALID[list(COMPACT_AGENTS), COMPACT_LAYOUT.n_pairs:].any()
+
+
+def layout_of(graph: jraph.GraphsTuple) -> GraphLayout:
+    """The layout of an (unbatched) graph, from its static node and edge counts."""
+    n_nodes, n_edges = graph.nodes["mask"].shape[-1], graph.senders.shape[-1]
+    for layout in (LAYOUT, COMPACT_LAYOUT):
+        if layout.n_nodes == n_nodes and layout.edge_ranges["pair"][1] == n_edges:
+            return layout
+    raise ValueError(f"unknown graph layout: {n_nodes} nodes, {n_edges} edges (expected {N_NODES}/{N_EDGES} "
+                     f"or the compact {COMPACT_LAYOUT.n_nodes}/{COMPACT_LAYOUT.edge_ranges['pair'][1]})")
+
+
+def _compact_tables():
+    c = COMPACT_LAYOUT
+    keep_nodes = np.concatenate([np.arange(c.n_host), SUBNET0 + np.arange(N_SUBNET),
+                                 PORT0 + np.arange(PORTS_PER_HOST * c.n_host), FILE0 + np.arange(FILES_PER_HOST * c.n_host)])
+    new_index = np.full(N_NODES, -1, np.int32)
+    new_index[keep_nodes] = np.arange(len(keep_nodes))
+    keep_edges = np.concatenate([np.arange(EDGE_RANGES[t][0], EDGE_RANGES[t][0] + c.edge_ranges[t][1] - c.edge_ranges[t][0])
+                                 for t in EDGE_TYPES])
+    return keep_nodes, new_index, keep_edges
+
+
+_KEEP_NODES, _NEW_INDEX, _KEEP_EDGES = _compact_tables()
+# the kept edges only join kept nodes, for every compact agent
+assert (_NEW_INDEX[SENDERS[list(COMPACT_AGENTS)][:, _KEEP_EDGES]] >= 0).all()
+assert (_NEW_INDEX[RECEIVERS[list(COMPACT_AGENTS)][:, _KEEP_EDGES]] >= 0).all()
+
+
+def compact_graph(graph: jraph.GraphsTuple) -> jraph.GraphsTuple:
+    """An unbatched graph of a one-subnet agent (0..3) without its padding (``COMPACT_LAYOUT``).
+
+    Only valid for those agents: the nodes and edges dropped are padding for them alone.
+    """
+    nodes = jax.tree.map(lambda x: x[_KEEP_NODES], graph.nodes)
+    edges = jax.tree.map(lambda x: x[_KEEP_EDGES], graph.edges)
+    index = jnp.asarray(_NEW_INDEX)
+    return graph._replace(nodes=nodes, edges=edges, senders=index[graph.senders[_KEEP_EDGES]],
+                          receivers=index[graph.receivers[_KEEP_EDGES]],
+                          n_node=jnp.full((1,), COMPACT_LAYOUT.n_nodes, jnp.int32),
+                          n_edge=jnp.full((1,), len(_KEEP_EDGES), jnp.int32))
