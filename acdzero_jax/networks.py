@@ -59,6 +59,10 @@ class NetworkConfig:
     key: int = 32  # action-target key / action embedding size
     subnet_rounds: int = 2  # message-passing rounds between subnet nodes
     head_hidden: int = 64  # value / reward heads
+    # run agents 0..3 on their compact graphs in search and training (same outputs, ~2x less work
+    # for them, but every network function is compiled for two graph sizes); off in "smoke", whose
+    # runs are dominated by compilation
+    compact_graphs: bool = True
 
     def __post_init__(self):
         if self.representation not in ("gnn", "gcn", "mlp"):
@@ -69,7 +73,7 @@ class NetworkConfig:
 
 
 NETWORK_PRESETS = {
-    "smoke": NetworkConfig(hidden=16, latent=16, key=8, head_hidden=16, subnet_rounds=1),
+    "smoke": NetworkConfig(hidden=16, latent=16, key=8, head_hidden=16, subnet_rounds=1, compact_graphs=False),
     "cpu": NetworkConfig(hidden=32, latent=32, key=16, head_hidden=32, subnet_rounds=2),
     "paper": NetworkConfig(hidden=256, latent=128, key=128, head_hidden=256, subnet_rounds=2),
 }
@@ -369,14 +373,20 @@ class ACDZeroNet(nn.Module):
 
 
 def example_observation(kind: str):
-    """A single-agent observation of the given kind (for ``init``)."""
+    """A zero-filled single-agent observation of the given kind, for ``init``.
+
+    Only its shapes and dtypes matter, so the environment is traced (``jax.eval_shape``), not run.
+    """
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4.obs_flat import flat_observation
 
-    _, ts = CC4Env().reset(jax.random.key(0))
-    if kind == "flat":
-        return flat_observation(ts.observation)[0]
-    return jax.tree.map(lambda x: x[0], G.graph_observation(ts.observation))
+    def build():
+        _, ts = CC4Env().reset(jax.random.key(0))
+        if kind == "flat":
+            return flat_observation(ts.observation)[0]
+        return jax.tree.map(lambda x: x[0], G.graph_observation(ts.observation))
+
+    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(build))
 
 
 def make_networks(cfg: NetworkConfig) -> AgentNetworks:
@@ -385,6 +395,7 @@ def make_networks(cfg: NetworkConfig) -> AgentNetworks:
     kind = "flat" if cfg.representation == "mlp" else "graph"
     example = example_observation(kind)
 
+    @jax.jit  # one compile instead of op-by-op initialisation (~10x faster outside jit)
     def init(key):
         return net.init(key, example)
 
@@ -395,7 +406,7 @@ def make_networks(cfg: NetworkConfig) -> AgentNetworks:
         predict=lambda p, latent, keys: net.apply(p, latent, keys, method=ACDZeroNet.predict),
         dynamics=lambda p, latent, keys, a: net.apply(p, latent, keys, a, method=ACDZeroNet.dynamics),
         config=cfg,
-        compact_graphs=kind == "graph",
+        compact_graphs=kind == "graph" and cfg.compact_graphs,
     )
 
 

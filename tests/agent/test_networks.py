@@ -106,7 +106,7 @@ def test_compact_graphs_give_the_same_root_as_full_graphs(rep):
     """Agents 0..3 defend one subnet: dropping their padding slots changes no output that matters."""
     from acdzero_jax.envs.cc4.wrappers import VecCC4
 
-    nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], representation=rep))
+    nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], representation=rep, compact_graphs=True))
     assert nets.compact_graphs
     params = nets.init(jax.random.key(5))
     _, ts = VecCC4(CC4Env(), 3).reset(jax.random.key(9))
@@ -135,12 +135,15 @@ def test_compact_graphs_give_the_same_root_as_full_graphs(rep):
 def test_map_agents_equals_a_plain_vmap():
     from acdzero_jax.agent import map_agents
 
-    params = jax.vmap(NETS.init)(jax.random.split(jax.random.key(6), 5))
+    nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], compact_graphs=True))
+    assert nets.compact_graphs and not NETS.compact_graphs  # the "smoke" preset runs full graphs only
+    params = jax.vmap(nets.init)(jax.random.split(jax.random.key(6), 5))
     views = jax.tree.map(lambda x: x[:, None], G.graph_observation(OBS))  # [5, 1, ...]
 
     def value(p, v):
-        root = jax.vmap(NETS.represent, in_axes=(None, 0))(p, v)
-        return jax.vmap(NETS.predict, in_axes=(None, 0, 0))(p, root.latent, root.keys)[1]
+        root = jax.vmap(nets.represent, in_axes=(None, 0))(p, v)
+        return jax.vmap(nets.predict, in_axes=(None, 0, 0))(p, root.latent, root.keys)[1]
 
-    np.testing.assert_allclose(np.asarray(map_agents(NETS, value, params, views)),
-                               np.asarray(jax.vmap(value)(params, views)), rtol=1e-5, atol=1e-6)
+    mapped = jax.jit(lambda p, v: map_agents(nets, value, p, v))(params, views)
+    np.testing.assert_allclose(np.asarray(mapped), np.asarray(jax.jit(jax.vmap(value))(params, views)),
+                               rtol=1e-5, atol=1e-6)

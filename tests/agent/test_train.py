@@ -98,7 +98,9 @@ def test_vmap_over_agents_equals_each_agent_alone():
     per_agent = [x.reshape(x.shape[:1] + (-1,) + x.shape[3:]) for x in data[1:8]]
     unroll = [x.reshape(x.shape[:2] + (-1,)) for x in data[8:]]
     mb = (obs, *per_agent, *unroll, ramp)
-    grads, _ = jax.jit(TRAIN.grad_fn)(runner.params, mb)
+    # with compact graphs, the gradient splits agents 0..3 (compact) from agent 4 (full graph)
+    _, _, compact = make_train(dataclasses.replace(SMOKE, net=dataclasses.replace(SMOKE.net, compact_graphs=True)))
+    grads, _ = jax.jit(compact.grad_fn)(runner.params, mb)
     one = jax.jit(jax.grad(TRAIN.loss_fn, has_aux=True), static_argnums=1)
     for i in (0, 4):
         mb_i = (obs, *[x[i] for x in per_agent], *[x[i] for x in unroll], ramp)
