@@ -19,7 +19,13 @@ from acdzero_jax.train import TrainConfig
 # ~100-240 actions puts ~0.9 of the visits on one action and runs 4x slower, and distilling a
 # search over a still-untrained model from the first update collapsed the actor (see the issue
 # notes). `--search muzero --set warmup=0 --set search.gumbel_value_scale=0.1` restores the paper.
-_CPU_SEARCH = SearchConfig(policy="gumbel", gumbel_value_scale=0.02)
+#
+# The Gumbel search's tree spans 24 root candidates (``num_candidates``): with 16 simulations and
+# 16 considered actions this gives exactly the full search's action and policy, 1.9x faster
+# (search.candidate_gumbel_policy). "cpu-fast" trades fidelity for speed (BENCHMARKS.md): one
+# epoch instead of two, and search / optimisation of at most half of each agent's batch (its
+# decisions first; ~5 % of decisions wait a step, see agent.py and TrainConfig.update_capacity).
+_CPU_SEARCH = SearchConfig(policy="gumbel", gumbel_value_scale=0.02, num_candidates=24)
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     "smoke": TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=4, rollout_steps=8, total_env_steps=96,
                          n_epochs=1, n_minibatches=2, unroll_steps=2),
@@ -27,6 +33,9 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
                         total_env_steps=65_536, n_epochs=2, n_minibatches=2, unroll_steps=3),
     "cpu": TrainConfig(net=NETWORK_PRESETS["cpu"], search=_CPU_SEARCH, warmup=0.3, n_envs=16, rollout_steps=32,
                        total_env_steps=300_032, n_epochs=2, n_minibatches=4, unroll_steps=3),
+    "cpu-fast": TrainConfig(net=NETWORK_PRESETS["cpu"], search=_CPU_SEARCH, warmup=0.3, n_envs=16, rollout_steps=32,
+                            total_env_steps=300_032, n_epochs=1, n_minibatches=4, unroll_steps=3,
+                            search_capacity=0.5, update_capacity=0.5),
     "paper": TrainConfig(net=NETWORK_PRESETS["paper"], n_envs=32, rollout_steps=64, total_env_steps=10_000_000,
                          n_epochs=4, n_minibatches=4, unroll_steps=5),
 }

@@ -29,7 +29,10 @@ PAPER = {"dqn_flat": (-606.20, None), "ppo_flat": (-597.28, None), "gcn_ppo": (-
 MAIN_ROWS = [("dqn_flat", "eval.json", "DQN (flat)"), ("ppo_flat", "eval.json", "PPO (flat)"),
              ("gcn_ppo", "eval.json", "GCN (graph PPO)"), ("acdzero", "eval.json", "ACDZero (distilled actor)"),
              ("acdzero", "eval_search.json", "ACDZero (+ MCTS at deployment, temperature 0.1)"),
-             ("acdzero", "eval_search_explore.json", "ACDZero (+ MCTS at deployment, exploring)")]
+             ("acdzero", "eval_search_explore.json", "ACDZero (+ MCTS at deployment, exploring)"),
+             ("acdzero_fast", "eval.json", "ACDZero, `cpu-fast` preset (distilled actor)"),
+             ("acdzero_fast", "eval_search.json", "ACDZero, `cpu-fast` (+ MCTS, temperature 0.1)"),
+             ("acdzero_fast", "eval_search_explore.json", "ACDZero, `cpu-fast` (+ MCTS, exploring)")]
 ABLATION_ROWS = [
     ("acdzero_muzero", "eval.json", "ACDZero, MuZero search (full)"),
     ("acdzero_muzero-no_mcts", "eval.json", "w/o MCTS"),

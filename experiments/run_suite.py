@@ -43,6 +43,9 @@ JOBS = {
     "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
     "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], True),
     "acdzero-s1": (["--preset", "cpu", "--seed", "1"], True),
+    # the speed-oriented preset (one epoch, half-batch search and optimisation; BENCHMARKS.md)
+    "acdzero_fast-s0": (["--preset", "cpu-fast", "--seed", "0"], True),
+    **{f"acdzero_fast-s{s}": (["--preset", "cpu-fast", "--seed", str(s)], False) for s in (1, 2)},
 }
 
 
