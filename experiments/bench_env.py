@@ -57,7 +57,8 @@ def one(batch: int, with_obs: bool, steps: int):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--batches", type=int, nargs="+", default=[1, 64, 512, 2048, 4096])
-    p.add_argument("--env-steps", type=int, default=40_000, help="env-steps per timed call (split over the batch)")
+    p.add_argument("--env-steps", type=int, default=200_000,
+                   help="env-steps per timed call, split over the batch (8..500 steps per call)")
     p.add_argument("--no-obs", action="store_true", help="skip the with-observation configurations")
     p.add_argument("--out", default=None)
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
