@@ -28,16 +28,20 @@ from experiments._bench import machine_info, peak_rss_mb, print_table, run_isola
 
 DEFAULTS = {
     "encoder": [{"representation": r, "batch": b} for r in ("gnn", "gcn", "mlp") for b in (1, 80, 512)],
-    "search": [{"policy": p, "batch": b} for p in ("muzero", "gumbel") for b in (1, 16, 80)],
+    "search": [{"policy": p, "batch": b} for p in ("muzero", "gumbel") for b in (1, 16, 80)]
+    + [{"policy": "gumbel", "batch": b, "candidates": 24} for b in (1, 16, 80)],
     "actor": [{"what": "agent"}, {"what": "env"}],
-    "train": [{"algo": "acdzero", "search": "gumbel"}, {"algo": "acdzero", "search": "gumbel", "capacity": 0.625},
-              {"algo": "acdzero", "search": "muzero"}, {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
+    "train": [{"algo": "acdzero", "preset": "cpu", "set": ["search.num_candidates=0"]},  # full search tree
+              {"algo": "acdzero", "preset": "cpu"},
+              {"algo": "acdzero", "preset": "cpu", "set": ["search_capacity=0.625", "update_capacity=0.625"]},
+              {"algo": "acdzero", "preset": "cpu-fast"},
+              {"algo": "acdzero", "preset": "cpu", "search": "muzero"}, {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
 }
 QUICK = {  # ``--quick`` (what ``make bench`` runs): the headline configurations only
     "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],
-    "search": [{"policy": p, "batch": 16} for p in ("muzero", "gumbel")],
+    "search": [{"policy": p, "batch": 16} for p in ("muzero", "gumbel")] + [{"policy": "gumbel", "batch": 16, "candidates": 24}],
     "actor": [{"what": "agent"}],
-    "train": [{"algo": "acdzero", "search": "gumbel"}, {"algo": "acdzero", "search": "gumbel", "capacity": 0.625}],
+    "train": [{"algo": "acdzero", "preset": "cpu"}, {"algo": "acdzero", "preset": "cpu-fast"}],
 }
 TARGETS = {"search_decisions_per_s": 2000, "train_env_steps_per_s": 1000, "actor_ms": 1.0}
 
@@ -87,27 +91,29 @@ def encoder(representation: str, batch: int):
             "decisions_per_s": batch / med, "us_per_decision": 1e6 * med / batch}
 
 
-def search(policy: str, batch: int):
+def search(policy: str, batch: int, candidates: int = 0):
     import dataclasses
 
     import jax
 
+    from acdzero_jax.agent import map_agents
     from acdzero_jax.search import SearchConfig, make_search
 
     nets, params = _setup()
     views, valid, _ = _views(batch, "graph")
-    run = make_search(nets, dataclasses.replace(SearchConfig(), policy=policy))
+    run = make_search(nets, dataclasses.replace(SearchConfig(), policy=policy, num_candidates=candidates))
     keys = jax.random.split(jax.random.key(2), 5)
 
     @jax.jit
-    def all_agents(params, views, valid, keys):
-        out = jax.vmap(lambda p, o, v, k: run(p, o, v, k, True))(params, views, valid, keys)
+    def all_agents(params, views, valid, keys):  # as in training: compact graphs for agents 0..3
+        out = map_agents(nets, lambda p, o, v, k: run(p, o, v, k, True), params, views, valid, keys)
         return out.action, out.action_weights
 
     first, med, _ = time_fn(all_agents, params, views, valid, keys, repeats=10)
     _, weights = all_agents(params, views, valid, keys)
     support = float((weights > 0).sum(-1).mean())  # root actions the search policy gives weight to
-    return {"policy": policy, "batch": batch, "agents": 5, "simulations": 16, "compile_s": first - med,
+    return {"policy": policy + (f" ({candidates} candidates)" if candidates else ""), "batch": batch, "agents": 5,
+            "simulations": 16, "compile_s": first - med,
             "median_call_s": med, "decisions_per_s": 5 * batch / med, "policy_support": support}
 
 
@@ -133,29 +139,32 @@ def actor(what: str):
             "median_call_s": med, "ms_per_decision": 1e3 * med / 5}
 
 
-def train(algo: str, search: str | None, capacity: float = 1.0):
+def train(algo: str, search: str | None = None, preset: str = "cpu", set: list[str] = ()):  # noqa: A002
     import dataclasses
 
     import jax
 
-    from acdzero_jax.config import TRAIN_PRESETS
+    from acdzero_jax.config import TRAIN_PRESETS, apply_overrides
     from acdzero_jax.train import make_train
 
-    cfg = dataclasses.replace(TRAIN_PRESETS["cpu"], algo=algo, search_capacity=capacity)
+    cfg = apply_overrides(dataclasses.replace(TRAIN_PRESETS[preset], algo=algo), list(set))
     if search:
-        cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, policy=search))
+        cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, policy=search, num_candidates=0))
     init, update, tr = make_train(cfg)
     runner = jax.jit(init)(jax.random.key(0))
     collect, optimise = jax.jit(tr.collect), jax.jit(tr.optimise)
     c_first, c_med, _ = time_fn(lambda r: collect(r)[1], runner, repeats=3)
-    _, batch, _ = collect(runner)
+    _, batch, stats = collect(runner)
     o_first, o_med, _ = time_fn(optimise, runner.params, runner.opt_state, batch, jax.random.key(4), repeats=3)
     # ``update`` is exactly ``collect`` then ``optimise``; timing the two jitted halves (one compile
     # each) gives its breakdown without compiling it a third time
     steps = cfg.steps_per_update
-    return {"algo": algo, "search": search or "-", "capacity": capacity, "env_steps_per_update": steps,
-            "collect_s": c_med, "optimise_s": o_med, "update_s": c_med + o_med,
-            "compile_s": (c_first - c_med) + (o_first - o_med), "env_steps_per_s": steps / (c_med + o_med)}
+    uses_search = cfg.resolved().uses_search
+    label = " ".join([preset] + list(set))
+    return {"algo": algo, "config": label, "search": cfg.search.policy if uses_search else "-",
+            "env_steps_per_update": steps, "collect_s": c_med, "optimise_s": o_med, "update_s": c_med + o_med,
+            "compile_s": (c_first - c_med) + (o_first - o_med), "env_steps_per_s": steps / (c_med + o_med),
+            "deferred_frac": float(stats["deferred_frac"]), "decision_frac": float(stats["decision_frac"])}
 
 
 PARTS = {"encoder": encoder, "search": search, "actor": actor, "train": train}
@@ -168,11 +177,11 @@ COLUMNS = {
                ("compile_s", "compile s", ".1f"), ("peak_rss_mb", "peak MB", ".0f")],
     "actor": [("what", "what", ""), ("ms_per_decision", "ms/decision", ".3f"), ("compile_s", "compile s", ".1f"),
               ("peak_rss_mb", "peak MB", ".0f")],
-    "train": [("algo", "algo", ""), ("search", "search", ""), ("capacity", "capacity", ".3f"),
+    "train": [("algo", "algo", ""), ("config", "config", ""), ("search", "search", ""),
               ("collect_s", "collect s", ".2f"),
               ("optimise_s", "optimise s", ".2f"), ("update_s", "update s", ".2f"),
-              ("env_steps_per_s", "env-steps/s", ".0f"), ("compile_s", "compile s", ".1f"),
-              ("peak_rss_mb", "peak MB", ".0f")],
+              ("env_steps_per_s", "env-steps/s", ".0f"), ("deferred_frac", "deferred", ".3f"),
+              ("compile_s", "compile s", ".1f"), ("peak_rss_mb", "peak MB", ".0f")],
 }
 
 
@@ -206,9 +215,9 @@ def main(argv=None):
     if "search" in results:
         summary["best_search_decisions_per_s"] = {
             pol: max(r["decisions_per_s"] for r in results["search"] if r["policy"] == pol)
-            for pol in ("muzero", "gumbel")}
+            for pol in sorted({r["policy"] for r in results["search"]})}
     if "train" in results:
-        summary["train_env_steps_per_s"] = {f"{r['algo']}/{r['search']}/c{r['capacity']}": r["env_steps_per_s"]
+        summary["train_env_steps_per_s"] = {f"{r['algo']}/{r['search']}/{r['config']}": r["env_steps_per_s"]
                                             for r in results["train"]}
     if "actor" in results:
         summary["actor_ms_per_decision"] = results["actor"][0]["ms_per_decision"]

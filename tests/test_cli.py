@@ -1,5 +1,6 @@
 """End-to-end entry points: train (smoke), exact resume, baselines -> eval, clear errors."""
 import json
+import shutil
 
 import pytest
 
@@ -25,11 +26,22 @@ def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
     assert _train(full) == 2
 
 
+_TRAINED = {}
+
+
+def _trained_baseline(algo, tmp_path_factory):
+    """A smoke run of ``algo`` trained once per test session (several tests read it)."""
+    if algo not in _TRAINED:
+        out = tmp_path_factory.mktemp("runs") / algo
+        extra = ["--set", "dqn.learning_starts=8"] if algo == "dqn_flat" else []
+        assert _train(out, "--algo", algo, "--total-steps", "32", *extra) == 0
+        _TRAINED[algo] = out
+    return _TRAINED[algo]
+
+
 @pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo", "dqn_flat"])
-def test_baselines_train_and_evaluate(tmp_path, algo):
-    out = tmp_path / algo
-    extra = ["--set", "dqn.learning_starts=8"] if algo == "dqn_flat" else []
-    assert _train(out, "--algo", algo, "--total-steps", "32", *extra) == 0
+def test_baselines_train_and_evaluate(tmp_path, tmp_path_factory, algo):
+    out = _trained_baseline(algo, tmp_path_factory)
     rep = tmp_path / "eval.json"
     assert cc4_eval.main(["--checkpoint", str(out), "--episodes", "1", "--batch", "1", "--out", str(rep)]) == 0
     data = json.loads(rep.read_text())
@@ -38,9 +50,9 @@ def test_baselines_train_and_evaluate(tmp_path, algo):
     assert cc4_eval.main(["--checkpoint", str(out), "--episodes", "1", "--expect-algo", "acdzero"]) == 2
 
 
-def test_mismatched_checkpoint_fails_clearly(tmp_path, capsys):
+def test_mismatched_checkpoint_fails_clearly(tmp_path, tmp_path_factory, capsys):
     out = tmp_path / "ppo"
-    assert _train(out, "--algo", "ppo_flat", "--total-steps", "32") == 0
+    shutil.copytree(_trained_baseline("ppo_flat", tmp_path_factory), out)
     cfg = json.loads((out / "config.json").read_text())
     cfg["train"]["net"]["hidden"] = 8  # the stored parameters no longer fit
     (out / "config.json").write_text(json.dumps(cfg))

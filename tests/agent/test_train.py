@@ -134,6 +134,12 @@ def test_compacted_update_equals_the_full_batch_update_when_every_decision_fits(
 
 
 @pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo"])
+def test_baselines_pick_their_representation(algo):
+    assert TrainConfig(algo=algo).resolved().net.representation == {"ppo_flat": "mlp", "gcn_ppo": "gcn"}[algo]
+
+
+@pytest.mark.slow  # the default suite trains both baselines end to end through the CLI (tests/test_cli.py)
+@pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo"])
 def test_swapping_the_representation_trains(algo):
     cfg = dataclasses.replace(SMOKE, algo=algo)
     init, update, _ = make_train(cfg)
@@ -157,7 +163,7 @@ def test_custom_networks_can_be_passed_in():
     custom = AgentNetworks(observation=base.observation, init=base.init, represent=represent, predict=base.predict,
                            dynamics=base.dynamics, config=base.config)
     init, update, _ = make_train(SMOKE, networks=custom)
-    runner = init(jax.random.key(4))
+    runner = jax.eval_shape(init, jax.random.key(4))  # tracing is enough to see which functions run
     jax.eval_shape(update, runner)
     assert calls  # the training code went through the fork's function
 
