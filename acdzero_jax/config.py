@@ -33,12 +33,11 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
                         total_env_steps=65_536, n_epochs=2, n_minibatches=2, unroll_steps=3),
     "cpu": TrainConfig(net=NETWORK_PRESETS["cpu"], search=_CPU_SEARCH, warmup=0.3, n_envs=16, rollout_steps=32,
                        total_env_steps=300_032, n_epochs=2, n_minibatches=4, unroll_steps=3),
-    "cpu-fast": TrainConfig(net=NETWORK_PRESETS["cpu"], search=_CPU_SEARCH, warmup=0.3, n_envs=16, rollout_steps=32,
-                            total_env_steps=300_032, n_epochs=1, n_minibatches=4, unroll_steps=3,
-                            search_capacity=0.5, update_capacity=0.5),
     "paper": TrainConfig(net=NETWORK_PRESETS["paper"], n_envs=32, rollout_steps=64, total_env_steps=10_000_000,
                          n_epochs=4, n_minibatches=4, unroll_steps=5),
 }
+TRAIN_PRESETS["cpu-fast"] = dataclasses.replace(TRAIN_PRESETS["cpu"], n_epochs=1, search_capacity=0.5,
+                                                update_capacity=0.5)
 
 
 def _fields(obj) -> dict[str, Any]:

@@ -26,22 +26,25 @@ def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
     assert _train(full) == 2
 
 
-_TRAINED = {}
+@pytest.fixture(scope="module")
+def trained_baseline(tmp_path_factory):
+    """``trained_baseline(algo)``: a smoke run of ``algo``, trained once per module (several tests read it)."""
+    runs = {}
 
+    def get(algo):
+        if algo not in runs:
+            out = tmp_path_factory.mktemp("runs") / algo
+            extra = ["--set", "dqn.learning_starts=8"] if algo == "dqn_flat" else []
+            assert _train(out, "--algo", algo, "--total-steps", "32", *extra) == 0
+            runs[algo] = out
+        return runs[algo]
 
-def _trained_baseline(algo, tmp_path_factory):
-    """A smoke run of ``algo`` trained once per test session (several tests read it)."""
-    if algo not in _TRAINED:
-        out = tmp_path_factory.mktemp("runs") / algo
-        extra = ["--set", "dqn.learning_starts=8"] if algo == "dqn_flat" else []
-        assert _train(out, "--algo", algo, "--total-steps", "32", *extra) == 0
-        _TRAINED[algo] = out
-    return _TRAINED[algo]
+    return get
 
 
 @pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo", "dqn_flat"])
-def test_baselines_train_and_evaluate(tmp_path, tmp_path_factory, algo):
-    out = _trained_baseline(algo, tmp_path_factory)
+def test_baselines_train_and_evaluate(tmp_path, trained_baseline, algo):
+    out = trained_baseline(algo)
     rep = tmp_path / "eval.json"
     assert cc4_eval.main(["--checkpoint", str(out), "--episodes", "1", "--batch", "1", "--out", str(rep)]) == 0
     data = json.loads(rep.read_text())
@@ -50,9 +53,9 @@ def test_baselines_train_and_evaluate(tmp_path, tmp_path_factory, algo):
     assert cc4_eval.main(["--checkpoint", str(out), "--episodes", "1", "--expect-algo", "acdzero"]) == 2
 
 
-def test_mismatched_checkpoint_fails_clearly(tmp_path, tmp_path_factory, capsys):
+def test_mismatched_checkpoint_fails_clearly(tmp_path, trained_baseline, capsys):
     out = tmp_path / "ppo"
-    shutil.copytree(_trained_baseline("ppo_flat", tmp_path_factory), out)
+    shutil.copytree(trained_baseline("ppo_flat"), out)
     cfg = json.loads((out / "config.json").read_text())
     cfg["train"]["net"]["hidden"] = 8  # the stored parameters no longer fit
     (out / "config.json").write_text(json.dumps(cfg))
