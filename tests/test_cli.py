@@ -42,7 +42,9 @@ def trained_baseline(tmp_path_factory):
     return get
 
 
-@pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo", "dqn_flat"])
+# gcn_ppo is PPO (covered by ppo_flat) on the GCN representation (tests/agent/test_networks.py): its own
+# end-to-end run is a slow check, to keep the default suite under 10 minutes
+@pytest.mark.parametrize("algo", ["ppo_flat", pytest.param("gcn_ppo", marks=pytest.mark.slow), "dqn_flat"])
 def test_baselines_train_and_evaluate(tmp_path, trained_baseline, algo):
     out = trained_baseline(algo)
     rep = tmp_path / "eval.json"

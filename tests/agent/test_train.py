@@ -1,6 +1,7 @@
 """Training: returns over decision points, loss pieces, the fused update (compiles once, finite,
 learns a fixed batch, vmap over agents == per agent), swappable representations."""
 import dataclasses
+import functools
 
 import chex
 import jax
@@ -8,60 +9,69 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from acdzero_jax.config import TRAIN_PRESETS
 from acdzero_jax.networks import NETWORK_PRESETS
 from acdzero_jax.train import TrainConfig, distill_kl, make_train, ppo_clip_loss, semi_mdp_gae, unroll_targets
 
 
-def _gae_case(done=None):
-    T = 4
-    r = jnp.array([1.0, 2.0, 3.0, 4.0])[:, None]  # [T, E=1]
-    d = jnp.zeros((T, 1), bool) if done is None else done
-    dec = jnp.broadcast_to(jnp.array([True, False, True, True])[:, None, None], (T, 1, 5))
-    v = jnp.broadcast_to(jnp.array([10.0, 99.0, 20.0, 30.0])[:, None, None], (T, 1, 5))
-    last = jnp.full((1, 5), 40.0)
-    return semi_mdp_gae(r, d, dec, v, last, gamma=0.5, lam=1.0), dec
+class TestLossPieces(chex.TestCase):
+    """Returns over decision points and the loss terms, hand-computed, under jit and without it."""
+
+    def _gae_case(self, done=None):
+        T = 4
+        r = jnp.array([1.0, 2.0, 3.0, 4.0])[:, None]  # [T, E=1]
+        d = jnp.zeros((T, 1), bool) if done is None else done
+        dec = jnp.broadcast_to(jnp.array([True, False, True, True])[:, None, None], (T, 1, 5))
+        v = jnp.broadcast_to(jnp.array([10.0, 99.0, 20.0, 30.0])[:, None, None], (T, 1, 5))
+        last = jnp.full((1, 5), 40.0)
+        gae = self.variant(functools.partial(semi_mdp_gae, gamma=0.5, lam=1.0))
+        return gae(r, d, dec, v, last), dec
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_semi_mdp_gae_hand_computed(self):
+        (adv, tgt, g, nxt), _ = self._gae_case()
+        # t=3: 4 + .5*40 - 30 = -6; t=2: 3 + .5*30 - 20 + .5*(-6) = -5; t=1 busy: 0;
+        # t=0: G = 1 + .5*2 = 2, discount .25 to the decision at t=2: 2 + .25*20 - 10 + .25*(-5) = -4.25
+        np.testing.assert_allclose(np.asarray(adv[:, 0, 0]), [-4.25, 0.0, -5.0, -6.0])
+        np.testing.assert_allclose(np.asarray(g[:, 0, 0]), [2.0, 2.0, 3.0, 4.0])
+        np.testing.assert_array_equal(np.asarray(nxt[:, 0, 0]), [2, 2, 3, 4])
+        np.testing.assert_allclose(np.asarray(tgt[[0, 2, 3], 0, 0]), [5.75, 15.0, 24.0])
+        # an episode ending at t=2 cuts the bootstrap there
+        (adv2, _, g2, nxt2), _ = self._gae_case(done=jnp.array([False, False, True, False])[:, None])
+        np.testing.assert_allclose(float(adv2[2, 0, 0]), 3.0 - 20.0)
+        assert int(nxt2[2, 0, 0]) == 4
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_unroll_targets_follow_the_decision_chain(self):
+        (adv, tgt, g, nxt), dec = self._gae_case()
+        action = jnp.broadcast_to(jnp.array([7, 0, 8, 9])[:, None, None], (4, 1, 5))
+        unroll = self.variant(functools.partial(unroll_targets, k_steps=2))
+        acts, rews, vals, oks = unroll(action, g, tgt, nxt, dec)
+        chex.assert_shape((acts, rews, vals, oks), (2, 4, 1, 5))
+        chex.assert_type((acts, rews, oks), (jnp.int32, jnp.float32, bool))
+        np.testing.assert_array_equal(np.asarray(acts[:, 0, 0, 0]), [7, 8])  # t=0: decisions 0 -> 2 -> 3
+        np.testing.assert_allclose(np.asarray(rews[:, 0, 0, 0]), [2.0, 3.0])
+        np.testing.assert_allclose(np.asarray(vals[:, 0, 0, 0]), [float(tgt[2, 0, 0]), float(tgt[3, 0, 0])])
+        np.testing.assert_array_equal(np.asarray(oks[:, 2, 0, 0]), [True, False])  # t=2: 3, then outside
+        assert not bool(oks[:, 1, 0, 0].any())  # not a decision point
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_ppo_and_distillation_losses_hand_computed(self):
+        ppo = self.variant(functools.partial(ppo_clip_loss, eps=0.2))
+        kl = self.variant(distill_kl)
+        w = jnp.ones(1)
+        lp, lp_old = jnp.log(jnp.array([0.5])), jnp.log(jnp.array([0.25]))  # ratio 2
+        np.testing.assert_allclose(float(ppo(lp, lp_old, jnp.array([1.0]), w)), -1.2, rtol=1e-6)
+        np.testing.assert_allclose(float(ppo(lp, lp_old, jnp.array([-1.0]), w)), 2.0, rtol=1e-6)
+        np.testing.assert_allclose(float(ppo(lp_old, lp, jnp.array([1.0]), w)), -0.5, rtol=1e-6)
+        pi = jnp.array([[0.5, 0.5, 0.0]])
+        logq = jnp.log(jnp.array([[0.25, 0.25, 0.5]]))
+        np.testing.assert_allclose(float(kl(pi, logq, w)), np.log(2.0), rtol=1e-6)
+        np.testing.assert_allclose(float(kl(pi, jnp.log(jnp.array([[0.5, 0.5, 1e-9]])), w)), 0.0, atol=1e-6)
 
 
-def test_semi_mdp_gae_hand_computed():
-    (adv, tgt, g, nxt), _ = _gae_case()
-    # t=3: 4 + .5*40 - 30 = -6; t=2: 3 + .5*30 - 20 + .5*(-6) = -5; t=1 busy: 0;
-    # t=0: G = 1 + .5*2 = 2, discount .25 to the decision at t=2: 2 + .25*20 - 10 + .25*(-5) = -4.25
-    np.testing.assert_allclose(np.asarray(adv[:, 0, 0]), [-4.25, 0.0, -5.0, -6.0])
-    np.testing.assert_allclose(np.asarray(g[:, 0, 0]), [2.0, 2.0, 3.0, 4.0])
-    np.testing.assert_array_equal(np.asarray(nxt[:, 0, 0]), [2, 2, 3, 4])
-    np.testing.assert_allclose(np.asarray(tgt[[0, 2, 3], 0, 0]), [5.75, 15.0, 24.0])
-    # an episode ending at t=2 cuts the bootstrap there
-    (adv2, _, g2, nxt2), _ = _gae_case(done=jnp.array([False, False, True, False])[:, None])
-    np.testing.assert_allclose(float(adv2[2, 0, 0]), 3.0 - 20.0)
-    assert int(nxt2[2, 0, 0]) == 4
-
-
-def test_unroll_targets_follow_the_decision_chain():
-    (adv, tgt, g, nxt), dec = _gae_case()
-    action = jnp.broadcast_to(jnp.array([7, 0, 8, 9])[:, None, None], (4, 1, 5))
-    acts, rews, vals, oks = unroll_targets(action, g, tgt, nxt, dec, 2)
-    assert acts.shape == (2, 4, 1, 5)
-    np.testing.assert_array_equal(np.asarray(acts[:, 0, 0, 0]), [7, 8])  # t=0: decisions 0 -> 2 -> 3
-    np.testing.assert_allclose(np.asarray(rews[:, 0, 0, 0]), [2.0, 3.0])
-    np.testing.assert_allclose(np.asarray(vals[:, 0, 0, 0]), [float(tgt[2, 0, 0]), float(tgt[3, 0, 0])])
-    np.testing.assert_array_equal(np.asarray(oks[:, 2, 0, 0]), [True, False])  # t=2: 3, then outside
-    assert not bool(oks[:, 1, 0, 0].any())  # not a decision point
-
-
-def test_ppo_and_distillation_losses_hand_computed():
-    w = jnp.ones(1)
-    lp, lp_old = jnp.log(jnp.array([0.5])), jnp.log(jnp.array([0.25]))  # ratio 2
-    np.testing.assert_allclose(float(ppo_clip_loss(lp, lp_old, jnp.array([1.0]), w, 0.2)), -1.2, rtol=1e-6)
-    np.testing.assert_allclose(float(ppo_clip_loss(lp, lp_old, jnp.array([-1.0]), w, 0.2)), 2.0, rtol=1e-6)
-    np.testing.assert_allclose(float(ppo_clip_loss(lp_old, lp, jnp.array([1.0]), w, 0.2)), -0.5, rtol=1e-6)
-    pi = jnp.array([[0.5, 0.5, 0.0]])
-    logq = jnp.log(jnp.array([[0.25, 0.25, 0.5]]))
-    np.testing.assert_allclose(float(distill_kl(pi, logq, w)), np.log(2.0), rtol=1e-6)
-    np.testing.assert_allclose(float(distill_kl(pi, jnp.log(jnp.array([[0.5, 0.5, 1e-9]])), w)), 0.0, atol=1e-6)
-
-
-SMOKE = TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=4, rollout_steps=6, n_epochs=1, n_minibatches=2,
-                    unroll_steps=2, total_env_steps=48)
+# the CLI's smoke preset exactly, so tests/test_cli.py's smoke runs reuse these compilations (persistent cache)
+SMOKE = TRAIN_PRESETS["smoke"]
 INIT, UPDATE, TRAIN = make_train(SMOKE)
 UPDATE_J = jax.jit(chex.assert_max_traces(UPDATE, n=1))
 
@@ -71,7 +81,7 @@ def test_update_compiles_once_and_stays_finite():
     for _ in range(2):
         runner, metrics = UPDATE_J(runner)
     chex.assert_tree_all_finite(runner.params)
-    assert int(runner.update) == 2 and int(runner.env_steps) == 2 * 24
+    assert int(runner.update) == 2 and int(runner.env_steps) == 2 * SMOKE.steps_per_update
     assert np.isfinite(float(metrics["loss"]))
     # parameters stacked over the 5 agents, and the agents differ (independent initialisations)
     leaf = jax.tree.leaves(runner.params)[0]
@@ -84,10 +94,10 @@ def test_optimisation_lowers_the_loss_on_a_fixed_batch():
     opt = jax.jit(TRAIN.optimise)
     params, opt_state = runner.params, runner.opt_state
     losses = []
-    for i in range(8):
-        params, opt_state, m = opt(params, opt_state, batch, jax.random.key(i))
+    for _ in range(8):  # the same minibatch split every time, so the losses are comparable
+        params, opt_state, m = opt(params, opt_state, batch, jax.random.key(0))
         losses.append(float(m["loss"]))
-    assert losses[-1] < losses[0], losses
+    assert np.all(np.diff(losses) < 0), losses
 
 
 def test_vmap_over_agents_equals_each_agent_alone():
@@ -138,7 +148,7 @@ def test_baselines_pick_their_representation(algo):
     assert TrainConfig(algo=algo).resolved().net.representation == {"ppo_flat": "mlp", "gcn_ppo": "gcn"}[algo]
 
 
-@pytest.mark.slow  # the default suite trains both baselines end to end through the CLI (tests/test_cli.py)
+@pytest.mark.slow  # end-to-end baseline training through the CLI: tests/test_cli.py (gcn_ppo there is slow too)
 @pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo"])
 def test_swapping_the_representation_trains(algo):
     cfg = dataclasses.replace(SMOKE, algo=algo)

@@ -46,15 +46,6 @@ class TestStepAPI(chex.TestCase):
                 state, ts = step(state, actions, jax.random.key(i))
         chex.clear_trace_counter()
 
-    def test_vmap_over_environments(self):
-        env = CC4Env()
-        states, ts = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), 4))
-        states2, ts2 = jax.jit(jax.vmap(env.step))(states, jnp.tile(SLEEP, (4, 1)), jnp.zeros((4, 5, 8), bool),
-                                                    jax.random.split(jax.random.key(1), 4))
-        chex.assert_shape(ts2.reward, (4,))
-        # different topologies per environment
-        assert len({int(x) for x in states.topo.host_exists.sum(1)}) > 1
-
 
 def test_bad_shapes_give_clear_errors():
     env = CC4Env()
@@ -94,12 +85,15 @@ def test_episode_length_and_step_types():
     assert np.asarray(disc)[-1] == 0.0 and (np.asarray(disc)[:-1] == 1.0).all()
 
 
-def test_vec_auto_reset_starts_new_episode():
+def test_vec_env_vmaps_steps_and_auto_resets():
     vec = VecCC4(CC4Env(), n_envs=3)
     states, ts = vec.reset(jax.random.key(0))
     states = states.replace(t=jnp.array([497, 498, 10], jnp.int32))
     step = jax.jit(vec.step)
     s1, ts1 = step(states, jnp.tile(SLEEP, (3, 1)), jnp.zeros((3, 5, 8), bool), jax.random.key(1))
+    chex.assert_shape(ts1.reward, (3,))
+    # VecCC4 is a vmap of the step over environments, each with its own topology
+    assert len({int(x) for x in states.topo.host_exists.sum(1)}) > 1
     np.testing.assert_array_equal(ts1.step_type, [MID, LAST, MID])
     np.testing.assert_array_equal(s1.t, [498, 0, 11])
     assert int(ts1.observation.t[1]) == 0  # observation of the fresh episode
