@@ -22,7 +22,7 @@ train: $(STAMP)
 	$(PY) -m experiments.cc4_train --preset $(PRESET) --seed $(SEED) --out $(OUT)
 
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=15
+	PYTHONUNBUFFERED=1 $(PY) -m pytest -q --durations=15
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -372,10 +372,10 @@ class ACDZeroNet(nn.Module):
         return self.dynamics_net(latent, keys, action)
 
 
-def example_observation(kind: str):
-    """A zero-filled single-agent observation of the given kind, for ``init``.
+def example_observation_spec(kind: str):
+    """Shapes and dtypes (``jax.ShapeDtypeStruct``) of one agent's observation of the given kind.
 
-    Only its shapes and dtypes matter, so the environment is traced (``jax.eval_shape``), not run.
+    The environment is traced (``jax.eval_shape``), not run.
     """
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4.obs_flat import flat_observation
@@ -386,17 +386,20 @@ def example_observation(kind: str):
             return flat_observation(ts.observation)[0]
         return jax.tree.map(lambda x: x[0], G.graph_observation(ts.observation))
 
-    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(build))
+    return jax.eval_shape(build)
 
 
 def make_networks(cfg: NetworkConfig) -> AgentNetworks:
     """The default ACDZero networks for a config (any representation)."""
     net = ACDZeroNet(cfg)
     kind = "flat" if cfg.representation == "mlp" else "graph"
-    example = example_observation(kind)
+    spec = example_observation_spec(kind)
 
     @jax.jit  # one compile instead of op-by-op initialisation (~10x faster outside jit)
     def init(key):
+        # zeros made inside the trace, not closed-over arrays: XLA would otherwise see the example
+        # as literal constants and constant-fold the whole forward pass at compile time
+        example = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), spec)
         return net.init(key, example)
 
     return AgentNetworks(
