@@ -301,13 +301,51 @@ class ActionEmbedding(nn.Module):
         return verb + nn.Dense(self.size, use_bias=False)(keys[action])
 
 
+def _orthonormal_columns(a):
+    """Gram-Schmidt (each column twice, "twice is enough") of the columns of ``a`` [m, n], m >= n.
+
+    Equals ``Q * sign(diag(R))`` of ``jnp.linalg.qr(a)`` (the QR factor with positive diagonal is
+    unique) up to float rounding, with plain XLA ops instead of LAPACK's geqrf.
+    """
+    n = a.shape[1]
+
+    def column(j, q):
+        v = jax.lax.dynamic_index_in_dim(a, j, axis=1, keepdims=False)
+        for _ in range(2):  # columns not yet filled are zero and drop out of the projection
+            v = v - q @ (q.T @ v)
+        return jax.lax.dynamic_update_index_in_dim(q, v / jnp.linalg.norm(v), j, axis=1)
+
+    return jax.lax.fori_loop(0, n, column, jnp.zeros_like(a))
+
+
+def orthogonal_init(scale: float = 1.0):
+    """``jax.nn.initializers.orthogonal(scale)`` (2-D kernels: same draw, same matrix up to rounding)
+    without LAPACK's QR.
+
+    Why: in jaxlib 0.10's CPU runtime, LAPACK QR kernels split their work over the intra-op thread
+    pool and wait for it from inside that pool; on a 2-core machine two QRs running at once (a GRU
+    has three recurrent kernels) occupy both pool threads and wait for each other forever. The test
+    suite hung there in CI (all pool threads inside ``lapack_sgeqrf_ffi``, ``ParallelBatchMap``).
+    """
+
+    def init(key, shape, dtype=jnp.float32):
+        if len(shape) != 2:
+            raise ValueError(f"orthogonal_init is for 2-D kernels, got shape {shape}")
+        n_rows, n_cols = shape
+        a = jax.random.normal(key, (n_cols, n_rows) if n_rows < n_cols else (n_rows, n_cols), dtype)
+        q = _orthonormal_columns(a)
+        return scale * (q.T if n_rows < n_cols else q)
+
+    return init
+
+
 class Dynamics(nn.Module):
     cfg: NetworkConfig
 
     @nn.compact
     def __call__(self, latent, keys, action):
         a = ActionEmbedding(self.cfg.key)(keys, action)
-        nxt, _ = nn.GRUCell(self.cfg.latent)(latent, a)
+        nxt, _ = nn.GRUCell(self.cfg.latent, recurrent_kernel_init=orthogonal_init())(latent, a)
         reward = MLP((self.cfg.head_hidden, 1))(jnp.concatenate([latent, a], -1))[0]
         return nxt, reward
 

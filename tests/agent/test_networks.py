@@ -147,3 +147,25 @@ def test_map_agents_equals_a_plain_vmap():
     mapped = jax.jit(lambda p, v: map_agents(nets, value, p, v))(params, views)
     np.testing.assert_allclose(np.asarray(mapped), np.asarray(jax.jit(jax.vmap(value))(params, views)),
                                rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("shape", [(32, 32), (16, 48), (48, 16)])
+def test_orthogonal_init_equals_jax_orthogonal_without_lapack(shape):
+    from acdzero_jax.networks import orthogonal_init
+
+    key = jax.random.key(7)
+    ours = jax.jit(orthogonal_init(2.0), static_argnums=1)(key, shape)
+    np.testing.assert_allclose(np.asarray(ours), np.asarray(jax.nn.initializers.orthogonal(2.0)(key, shape)),
+                               atol=1e-5)
+    small = min(shape)
+    gram = ours.T @ ours if shape[0] >= shape[1] else ours @ ours.T
+    np.testing.assert_allclose(np.asarray(gram), 4.0 * np.eye(small), atol=1e-4)
+    with pytest.raises(ValueError, match="2-D"):
+        orthogonal_init()(key, (3, 3, 3))
+
+
+@pytest.mark.parametrize("rep", ["gnn", "gcn", "mlp"])
+def test_init_program_has_no_lapack_custom_calls(rep):
+    # LAPACK kernels (e.g. the QR of an orthogonal init) can deadlock XLA:CPU's 2-thread pool
+    nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], representation=rep))
+    assert "custom_call" not in jax.jit(nets.init).lower(jax.random.key(0)).as_text()
