@@ -435,8 +435,8 @@ def make_networks(cfg: NetworkConfig) -> AgentNetworks:
 
     @jax.jit  # one compile instead of op-by-op initialisation (~10x faster outside jit)
     def init(key):
-        # zeros made inside the trace, not closed-over arrays: XLA would otherwise see the example
-        # as literal constants and constant-fold the whole forward pass at compile time
+        # zeros made inside the trace rather than closed-over arrays, which XLA would receive as
+        # literal constants (free to constant-fold the forward pass over them at compile time)
         example = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), spec)
         return net.init(key, example)
 
