@@ -9,7 +9,7 @@ from acdzero_jax.networks import NETWORK_PRESETS, NetworkConfig
 from acdzero_jax.search import SearchConfig
 from acdzero_jax.train import TrainConfig
 
-# Presets. "smoke": a minute (mostly compilation); "demo": about 10 minutes on 2 CPU cores, the
+# Presets. "smoke": a minute (mostly compilation); "demo": about 5 minutes on 2 CPU cores, the
 # README's `make train`; "cpu": hours on 2 cores; "paper": the paper's network sizes.
 #
 # The CPU presets search with mctx.gumbel_muzero_policy (16 simulations) rather than the paper's
