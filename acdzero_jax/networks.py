@@ -4,10 +4,15 @@ An agent's networks are handed to search and training as an :class:`AgentNetwork
 bundle of pure functions with documented signatures -- so a fork can swap any of them without
 touching ``search.py`` or ``train.py``:
 
-* ``represent(params, obs) -> Root(latent f32[L], keys f32[A, K])``: ``obs`` is one agent's graph
+* ``represent(params, obs) -> Root(latent f32[L], keys f32[N, K])``: ``obs`` is one agent's graph
   (``jraph.GraphsTuple`` from ``obs_graph``) or flat vector (``obs_flat``), as ``observation``
-  says. ``keys`` holds one embedding per graph-edit action (its target host node or Block/Allow
-  edge; zero for Monitor/Sleep): the action set follows the graph.
+  says. ``keys`` are the action embeddings, read only by the same networks' ``predict`` and
+  ``dynamics`` (search and training pass them through untouched). Two layouts, told apart by their
+  static row count: one key per action *target* (``N = N_TARGETS``: the 48 host nodes, the 24
+  Block/Allow edges, then zero rows for Monitor and Sleep; action ``a`` reads row
+  ``ACTION_TARGET[a]``, so the action set follows the graph) -- the GNN and GCN; or one key per
+  action (``N = N_ACTIONS``) -- the flat MLP's learnt keys. The target layout holds each distinct
+  key once: a 242-row copy would be built, scored and differentiated 5x over for every sample.
 * ``predict(params, latent, keys) -> (logits f32[A], value f32[])``: policy prior (before masking)
   and value, in scaled reward units.
 * ``dynamics(params, latent, keys, action) -> (next_latent f32[L], reward f32[])``: the action is
@@ -47,6 +52,7 @@ from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZE
 
 Params = Any
 N_ACTIONS = G.N_GRAPH_ACTIONS
+N_TARGETS = G.N_HOST + G.N_PAIRS + 2  # key rows of the target layout: hosts, pairs, Monitor/Sleep
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,7 +87,7 @@ NETWORK_PRESETS = {
 
 class Root(NamedTuple):
     latent: jax.Array  # f32[L]
-    keys: jax.Array  # f32[A, K]
+    keys: jax.Array  # f32[N_TARGETS, K] (one per action target) or f32[N_ACTIONS, K] (one per action)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,20 +122,37 @@ assert (G.GRAPH_ACTION_HOST[:_HOST_END] == np.tile(np.arange(G.N_HOST), _N_HV)).
 assert (G.GRAPH_ACTION_PAIR[_HOST_END:_PAIR_END] == np.tile(np.arange(G.N_PAIRS), _N_PV)).all()
 
 
-def _action_keys(host_keys, pair_keys):
-    """Per-action keys ``[A, K]``: each host action reads its host's key, each pair action its pair's,
-    Monitor and Sleep a zero key (tiles of the target keys, in the layout above)."""
+# Row of the target-layout keys that each action reads: its host, its pair, or Monitor's / Sleep's row.
+ACTION_TARGET = np.concatenate([np.tile(np.arange(G.N_HOST), _N_HV), G.N_HOST + np.tile(np.arange(G.N_PAIRS), _N_PV),
+                                G.N_HOST + G.N_PAIRS + np.arange(len(_TAIL_VERBS))]).astype(np.int32)
+
+
+def _target_keys(host_keys, pair_keys):
+    """Target-layout keys ``[N_TARGETS, K]``: the host keys, the pair keys, zeros for Monitor/Sleep."""
     zeros = jnp.zeros((len(_TAIL_VERBS), host_keys.shape[-1]), host_keys.dtype)
-    return jnp.concatenate([jnp.tile(host_keys, (_N_HV, 1)), jnp.tile(pair_keys, (_N_PV, 1)), zeros], 0)
+    return jnp.concatenate([host_keys, pair_keys, zeros], 0)
 
 
-def _masked_mean(x, mask, axis=0):
-    m = mask.astype(x.dtype)[..., None]
-    return (x * m).sum(axis) / jnp.maximum(m.sum(axis), 1.0)
+def action_keys(keys):
+    """Per-action keys ``[N_ACTIONS, K]`` of either layout (``keys[ACTION_TARGET]`` for target keys)."""
+    return keys if keys.shape[0] == N_ACTIONS else keys[ACTION_TARGET]
 
 
-def _masked_max(x, mask, axis=0):
-    return jnp.where(mask[..., None], x, -1e9).max(axis) * mask.any(axis)[..., None]
+def _check_key_rows(keys):
+    if keys.shape[0] not in (N_TARGETS, N_ACTIONS):
+        raise ValueError(f"action keys must have N_TARGETS={N_TARGETS} or N_ACTIONS={N_ACTIONS} rows, "
+                         f"got shape {keys.shape}")
+
+
+def _masked_mean(x, mask):
+    """Mean of the rows of ``x`` [N, D] where ``mask`` [N] (zero if none); a matrix-vector product,
+    which XLA:CPU runs several times faster than a masked reduction over the row axis."""
+    m = mask.astype(x.dtype)
+    return jnp.einsum("n,nd->d", m, x) / jnp.maximum(m.sum(), 1.0)
+
+
+def _masked_max(x, mask):
+    return jnp.where(mask[:, None], x, -1e9).max(0) * mask.any()
 
 
 class MLP(nn.Module):
@@ -238,7 +261,7 @@ class HierarchicalGNN(nn.Module):
         latent = MLP((H, cfg.latent))(pooled)
         host_keys = nn.Dense(cfg.key)(hosts)
         pair_keys = nn.Dense(cfg.key)(nn.relu(nn.Dense(H)(jnp.concatenate([sub[p_snd], sub[p_rcv], pair_feat], -1))))
-        return Root(latent, _action_keys(_pad_rows(host_keys, G.N_HOST), _pad_rows(pair_keys, G.N_PAIRS)))
+        return Root(latent, _target_keys(_pad_rows(host_keys, G.N_HOST), _pad_rows(pair_keys, G.N_PAIRS)))
 
 
 class PlainGCN(nn.Module):
@@ -272,7 +295,7 @@ class PlainGCN(nn.Module):
         latent = MLP((H, cfg.latent))(pooled)
         p_snd, p_rcv, _, pair_feat = _pair_edges(graph)
         pair_keys = nn.Dense(cfg.key)(jnp.concatenate([sub[p_snd], sub[p_rcv], pair_feat], -1))
-        return Root(latent, _action_keys(_pad_rows(nn.Dense(cfg.key)(hosts), G.N_HOST), _pad_rows(pair_keys, G.N_PAIRS)))
+        return Root(latent, _target_keys(_pad_rows(nn.Dense(cfg.key)(hosts), G.N_HOST), _pad_rows(pair_keys, G.N_PAIRS)))
 
 
 class FlatMLP(nn.Module):
@@ -297,8 +320,10 @@ class ActionEmbedding(nn.Module):
 
     @nn.compact
     def __call__(self, keys, action):
+        _check_key_rows(keys)
         verb = nn.Embed(C.N_BLUE_VERBS, self.size)(_ACTION_VERB[action])
-        return verb + nn.Dense(self.size, use_bias=False)(keys[action])
+        row = action if keys.shape[0] == N_ACTIONS else jnp.asarray(ACTION_TARGET)[action]
+        return verb + nn.Dense(self.size, use_bias=False)(keys[row])
 
 
 def _orthonormal_columns(a):
@@ -353,29 +378,30 @@ class Dynamics(nn.Module):
 class Prediction(nn.Module):
     """Policy logits scored per action target (bilinear in latent and key) and a value.
 
-    ``logits[a] = <q[verb(a)], key[a]> / sqrt(K) + b[verb(a)]`` with ``q, b`` linear in the latent.
-    Computed block by block of the action layout (no per-action gather of ``q``). ``tied_keys``:
-    the keys of actions with the same target are equal (``_action_keys``), so only the first block
-    of each kind is read -- what the GNN/GCN representations produce; the flat MLP's learnt keys are
-    per action (``tied_keys=False``).
+    ``logits[a] = <q[verb(a)], key(a)> / sqrt(K) + b[verb(a)]`` with ``q, b`` linear in the latent.
+    Computed block by block of the action layout, one small matrix product per block (no
+    per-action gather of ``q``): with target-layout keys every host verb scores the same 48 host
+    keys and every pair verb the same 24 pair keys; per-action keys are read block by block.
     """
 
     cfg: NetworkConfig
-    tied_keys: bool = True
 
     @nn.compact
     def __call__(self, latent, keys):
+        _check_key_rows(keys)
         K = keys.shape[-1]
         query = nn.Dense(C.N_BLUE_VERBS * K)(latent).reshape(C.N_BLUE_VERBS, K) / jnp.sqrt(K)
         bias = nn.Dense(C.N_BLUE_VERBS)(latent)
         q_host, q_pair = query[np.array(G.HOST_VERBS)], query[np.array(G.PAIR_VERBS)]
-        if self.tied_keys:
-            host = (keys[None, :G.N_HOST] * q_host[:, None]).sum(-1)  # [host verbs, hosts]
-            pair = (keys[None, _HOST_END:_HOST_END + G.N_PAIRS] * q_pair[:, None]).sum(-1)
+        if keys.shape[0] == N_TARGETS:
+            host = jnp.einsum("hk,vk->vh", keys[:G.N_HOST], q_host)  # [host verbs, hosts]
+            pair = jnp.einsum("pk,vk->vp", keys[G.N_HOST:G.N_HOST + G.N_PAIRS], q_pair)
+            tail_keys = keys[G.N_HOST + G.N_PAIRS:]
         else:
             host = jnp.einsum("vhk,vk->vh", keys[:_HOST_END].reshape(_N_HV, G.N_HOST, K), q_host)
             pair = jnp.einsum("vpk,vk->vp", keys[_HOST_END:_PAIR_END].reshape(_N_PV, G.N_PAIRS, K), q_pair)
-        tail = (keys[_PAIR_END:] * query[np.array(_TAIL_VERBS)]).sum(-1)
+            tail_keys = keys[_PAIR_END:]
+        tail = (tail_keys * query[np.array(_TAIL_VERBS)]).sum(-1)
         host = host + bias[np.array(G.HOST_VERBS)][:, None]
         pair = pair + bias[np.array(G.PAIR_VERBS)][:, None]
         logits = jnp.concatenate([host.reshape(-1), pair.reshape(-1), tail + bias[np.array(_TAIL_VERBS)]])
@@ -392,7 +418,7 @@ class ACDZeroNet(nn.Module):
         rep = {"gnn": HierarchicalGNN, "gcn": PlainGCN, "mlp": FlatMLP}[self.cfg.representation]
         self.representation = rep(self.cfg)
         self.dynamics_net = Dynamics(self.cfg)
-        self.prediction = Prediction(self.cfg, tied_keys=self.cfg.representation != "mlp")
+        self.prediction = Prediction(self.cfg)
 
     def __call__(self, obs):  # used for init: touches every submodule
         root = self.representation(obs)

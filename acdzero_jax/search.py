@@ -163,8 +163,8 @@ def candidate_gumbel_policy(params, rng_key, root, recurrent_fn, num_simulations
                             num_candidates: int, max_num_considered_actions: int, gumbel_scale, qtransform):
     """``mctx.gumbel_muzero_policy`` with the tree restricted to ``num_candidates`` root actions.
 
-    ``params = (net_params, keys [B, A, K], valid [B, A])`` and ``recurrent_fn`` as for the full
-    search (actions index the full action set). The Gumbel noise ``g`` is drawn over all A actions
+    ``params = (net_params, keys [B, ...] (networks.Root.keys), valid [B, A])`` and ``recurrent_fn`` as
+    for the full search (actions index the full action set). The Gumbel noise ``g`` is drawn over all A actions
     exactly as mctx draws it; the candidates are the top ``C`` of ``prior_logits + g`` over valid
     actions (all valid actions when there are at most C). mctx then searches a tree whose nodes
     have C children; at the root it uses the same ``g`` and the unperturbed prior. The improved

@@ -10,7 +10,8 @@ from hypothesis import given, settings, strategies as st
 
 from acdzero_jax.envs.cc4 import CC4Env, constants as C
 from acdzero_jax.envs.cc4 import obs_graph as G
-from acdzero_jax.networks import NETWORK_PRESETS, NetworkConfig, agent_observations, make_networks, typed_inputs
+from acdzero_jax.networks import (ACTION_TARGET, N_ACTIONS, N_TARGETS, NETWORK_PRESETS, NetworkConfig, action_keys,
+                                  agent_observations, make_networks, typed_inputs)
 
 from ..cc4.test_observations import _permute_hosts
 
@@ -26,7 +27,7 @@ def test_shapes_and_finite_outputs(rep):
     view = jax.tree.map(lambda x: x[4], views)
     root = jax.jit(nets.represent)(params, view)
     chex.assert_shape(root.latent, (nets.config.latent,))
-    chex.assert_shape(root.keys, (G.N_GRAPH_ACTIONS, nets.config.key))
+    chex.assert_shape(root.keys, (N_ACTIONS if rep == "mlp" else N_TARGETS, nets.config.key))
     logits, value = nets.predict(params, root.latent, root.keys)
     chex.assert_shape(logits, (G.N_GRAPH_ACTIONS,))
     nxt, reward = nets.dynamics(params, root.latent, root.keys, jnp.int32(5))
@@ -74,7 +75,7 @@ def test_gnn_is_invariant_to_host_permutations(servers, users, seed):
     np.testing.assert_allclose(np.asarray(r1.latent), np.asarray(r2.latent), rtol=1e-4, atol=1e-5)
     # the keys of host actions permute with the hosts (PAZ is agent 4's third block: nodes 32..47)
     slots = list(G.AGENT_SLOTS[4])
-    k1, k2 = np.asarray(r1.keys), np.asarray(r2.keys)
+    k1, k2 = np.asarray(action_keys(r1.keys)), np.asarray(action_keys(r2.keys))
     for h, slot in enumerate(slots):
         if OBS.host_exists[slot] and C.HOST_SUBNET[slot] == C.PAZ:
             src = slots.index(int(perm[slot]))
@@ -93,12 +94,34 @@ def test_prediction_equals_the_per_action_bilinear_score(rep):
     query = (root.latent @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"]).reshape(C.N_BLUE_VERBS, K)
     bias = root.latent @ p["Dense_1"]["kernel"] + p["Dense_1"]["bias"]
     verb = G.GRAPH_ACTION_VERB
-    expected = (query[verb] * root.keys).sum(-1) / np.sqrt(K) + bias[verb]
+    expected = (query[verb] * action_keys(root.keys)).sum(-1) / np.sqrt(K) + bias[verb]
     np.testing.assert_allclose(np.asarray(logits), np.asarray(expected), rtol=1e-5, atol=1e-5)
-    if rep == "gnn":  # keys of actions on the same target are tied (what tied_keys relies on)
-        hosts = np.asarray(root.keys[:G.N_HOST])
-        for v in range(len(G.HOST_VERBS)):
-            np.testing.assert_array_equal(np.asarray(root.keys[v * G.N_HOST:(v + 1) * G.N_HOST]), hosts)
+    if rep == "gnn":  # one key per target: each host / pair action reads its target's row
+        assert root.keys.shape[0] == N_TARGETS
+        np.testing.assert_array_equal(G.GRAPH_ACTION_HOST[ACTION_TARGET < G.N_HOST],
+                                      ACTION_TARGET[ACTION_TARGET < G.N_HOST])
+        pair = (ACTION_TARGET >= G.N_HOST) & (ACTION_TARGET < G.N_HOST + G.N_PAIRS)
+        np.testing.assert_array_equal(G.GRAPH_ACTION_PAIR[pair], ACTION_TARGET[pair] - G.N_HOST)
+        np.testing.assert_array_equal(np.asarray(root.keys[G.N_HOST + G.N_PAIRS:]), 0.0)  # Monitor, Sleep
+
+
+def test_dynamics_reads_the_key_of_the_action_target():
+    """Target-layout keys and their per-action expansion give the same embedding and outputs."""
+    nets = make_networks(NETWORK_PRESETS["smoke"])
+    params = nets.init(jax.random.key(4))
+    root = nets.represent(params, jax.tree.map(lambda x: x[4], agent_observations(OBS, "graph")))
+    wide = action_keys(root.keys)
+    chex.assert_shape(wide, (N_ACTIONS, root.keys.shape[1]))
+    for a in (0, G.N_HOST + 3, 4 * G.N_HOST + 5, N_ACTIONS - 1):
+        n1, r1 = nets.dynamics(params, root.latent, root.keys, jnp.int32(a))
+        n2, r2 = nets.dynamics(params, root.latent, wide, jnp.int32(a))
+        np.testing.assert_allclose(np.asarray(n1), np.asarray(n2), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(float(r1), float(r2), rtol=1e-6, atol=1e-6)
+    l1, _ = nets.predict(params, root.latent, root.keys)
+    l2, _ = nets.predict(params, root.latent, wide)
+    np.testing.assert_allclose(np.asarray(l1), np.asarray(l2), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="N_TARGETS"):
+        nets.predict(params, root.latent, root.keys[:10])
 
 
 @pytest.mark.parametrize("rep", ["gnn", "gcn"])
