@@ -18,6 +18,7 @@ from typing import Any
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
@@ -93,9 +94,20 @@ class ACDZeroAgents:
     # agent's deciding environments are searched first, up to ``ceil(search_capacity * B)`` of them
     # (a fixed size, so shapes stay static), and only those are passed through the networks: busy
     # agents' steps are no decision points and need neither search nor actor. Deciding agents
-    # beyond the capacity (rare when it exceeds the decision rate, ~0.3-0.5 in training) wait: they
-    # submit Sleep and decide at the next step (``Decision.deferred``; not a decision point).
+    # beyond the capacity (rare when it exceeds the decision rate, ~0.3-0.5 in training) are
+    # handled as ``search_overflow`` says:
+    # * "defer": they wait: they submit Sleep and decide at the next step (``Decision.deferred``;
+    #   not a decision point) -- this changes when agents act;
+    # * "full": at a step where any agent has more deciding environments than the capacity, all
+    #   environments are searched instead (``lax.cond`` on one flag for the whole batch, so only
+    #   the branch taken runs). Every decision is then searched when it comes, exactly as with
+    #   capacity 1.0; only the random draws of the search differ (it runs on another batch).
     search_capacity: float = 1.0
+    search_overflow: str = "defer"
+
+    def __post_init__(self):
+        if self.search_overflow not in ("defer", "full"):
+            raise ValueError(f"search_overflow must be 'defer' or 'full', got {self.search_overflow!r}")
 
     def views(self, obs: BlueObservation):
         """Per-agent observations ``[B, 5, ...]``, valid masks ``[B, 5, A]`` and decision flags."""
@@ -143,26 +155,45 @@ class ACDZeroAgents:
                         decision=decision, valid=valid, behaviour_logp=logp, search_policy=weights, value=value,
                         deferred=idle & ~decision)
 
+    def search_batch(self, n: int) -> int:
+        """Environments searched per agent and step out of ``n`` (``ceil(search_capacity * n)``)."""
+        return n if self.search_capacity >= 1.0 else min(n, max(1, int(np.ceil(self.search_capacity * n))))
+
     def _search(self, params, views, valid, decision, keys, train: bool):
         """Per-agent search over ``[5, B, ...]`` inputs -> SearchResult fields ``[5, B, ...]``."""
-        run = make_search(self.networks, self.search_cfg)
         n = valid.shape[1]
-        m = n if self.search_capacity >= 1.0 else max(1, int(-(-self.search_capacity * n // 1)))
+        m = self.search_batch(n)
         if m >= n:
-            out = map_agents(self.networks, lambda p, o, v, k: run(p, o, v, k, train), params, views, valid, keys)
-            return _SearchResult(action=out.action, action_weights=out.action_weights, prior_logits=out.prior_logits,
-                                 prior_value=out.prior_value, searched=jnp.ones(valid.shape[:2], bool))
+            return self._search_all(params, views, valid, keys, train)
+        if self.search_overflow == "defer":
+            return self._search_first(params, views, valid, decision, keys, train, m)
+        overflow = (decision.sum(1) > m).any()
+        return jax.lax.cond(overflow, lambda: self._search_all(params, views, valid, keys, train),
+                            lambda: self._search_first(params, views, valid, decision, keys, train, m))
+
+    def _search_views(self, params, views, valid, keys, train: bool):
+        """Search for ``[5, M, ...]`` views: the roots per group of agents (``map_agents``: compact
+        graphs for the one-subnet agents), then one search ``vmap``-ped over all 5 agents -- roots of
+        both groups have the same shapes, and one search instead of two halves the number of
+        (small, overhead-bound) tree operations per step."""
+        run = make_search(self.networks, self.search_cfg)
+        roots = map_agents(self.networks, lambda p, o, v: root_outputs(self.networks, p, o, v), params, views, valid)
+        return jax.vmap(lambda p, r, lg, val, v, k: run.from_root(p, r, lg, val, v, k, train))(
+            params, *roots, valid, keys)
+
+    def _search_all(self, params, views, valid, keys, train: bool):
+        out = self._search_views(params, views, valid, keys, train)
+        return _SearchResult(action=out.action, action_weights=out.action_weights, prior_logits=out.prior_logits,
+                             prior_value=out.prior_value, searched=jnp.ones(valid.shape[:2], bool))
+
+    def _search_first(self, params, views, valid, decision, keys, train: bool, m: int):
+        """Search each agent's first ``m`` deciding environments (the others count as not searched)."""
         order = jnp.argsort(~decision, axis=1, stable=True)[:, :m]  # [5, m]: deciding environments first
 
         def pick(x):
             return jnp.take_along_axis(x, order.reshape(order.shape + (1,) * (x.ndim - 2)), axis=1)
 
-        def one(p, o, v, k):
-            root, logits, value = root_outputs(self.networks, p, o, v)
-            return run.from_root(p, root, logits, value, v, k, train)
-
-        sub_valid = pick(valid)
-        out = map_agents(self.networks, one, params, jax.tree.map(pick, views), sub_valid, keys)
+        out = self._search_views(params, jax.tree.map(pick, views), pick(valid), keys, train)
         rows = jnp.arange(C.N_BLUE)[:, None]
         searched = jnp.zeros(valid.shape[:2], bool).at[rows, order].set(pick(decision))
 

@@ -22,22 +22,27 @@ from acdzero_jax.train import TrainConfig
 #
 # The Gumbel search's tree spans 24 root candidates (``num_candidates``): with 16 simulations and
 # 16 considered actions this gives exactly the full search's action and policy, 1.9x faster
-# (search.candidate_gumbel_policy). "cpu-fast" trades fidelity for speed (BENCHMARKS.md): one
-# epoch instead of two, and search / optimisation of at most half of each agent's batch (its
-# decisions first; ~5 % of decisions wait a step, see agent.py and TrainConfig.update_capacity).
+# (search.candidate_gumbel_policy). Busy agents are no decision points (~55 % of agent-steps), so
+# "cpu" searches and optimises each agent's decisions only, in batches of 5/8 of the environments
+# / minibatch samples, falling back to the whole batch at a step or minibatch where some agent
+# has more decisions than that (``*_overflow="full"``: the same algorithm as capacity 1.0, tested;
+# BENCHMARKS.md). "cpu-fast" trades fidelity for speed: one epoch instead of two, and at most half
+# of each agent's batch with no fallback (~5 % of decisions wait a step and some are left out of
+# an epoch: ``search_overflow="defer"``, ``update_overflow="drop"``; agent.py, TrainConfig).
 _CPU_SEARCH = SearchConfig(policy="gumbel", gumbel_value_scale=0.02, num_candidates=24)
+_EXACT_CAPACITY = dict(search_capacity=0.625, search_overflow="full", update_capacity=0.625, update_overflow="full")
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     "smoke": TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=4, rollout_steps=8, total_env_steps=96,
                          n_epochs=1, n_minibatches=2, unroll_steps=2),
     "demo": TrainConfig(net=NETWORK_PRESETS["cpu"], search=_CPU_SEARCH, warmup=0.3, n_envs=8, rollout_steps=32,
                         total_env_steps=65_536, n_epochs=2, n_minibatches=2, unroll_steps=3),
     "cpu": TrainConfig(net=NETWORK_PRESETS["cpu"], search=_CPU_SEARCH, warmup=0.3, n_envs=16, rollout_steps=32,
-                       total_env_steps=300_032, n_epochs=2, n_minibatches=4, unroll_steps=3),
+                       total_env_steps=300_032, n_epochs=2, n_minibatches=4, unroll_steps=3, **_EXACT_CAPACITY),
     "paper": TrainConfig(net=NETWORK_PRESETS["paper"], n_envs=32, rollout_steps=64, total_env_steps=10_000_000,
                          n_epochs=4, n_minibatches=4, unroll_steps=5),
 }
 TRAIN_PRESETS["cpu-fast"] = dataclasses.replace(TRAIN_PRESETS["cpu"], n_epochs=1, search_capacity=0.5,
-                                                update_capacity=0.5)
+                                                search_overflow="defer", update_capacity=0.5, update_overflow="drop")
 
 
 def _fields(obj) -> dict[str, Any]:

@@ -82,11 +82,20 @@ class TrainConfig:
     warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
     messages: str = "summary"  # summary | none
     search_capacity: float = 1.0  # fraction of environments searched per agent and step (agent.py)
-    # fraction of each agent's T x E rollout samples fed to the optimiser per epoch (1.0: all, in
-    # minibatches of whole environments). Below 1: the agent's decision points first, in random order
-    # and spread evenly over the minibatches, busy steps (zero weight) filling up; decisions beyond it
-    # are left out of that epoch (a fresh random subset each epoch; metric ``update_dropped_frac``)
+    search_overflow: str = "defer"  # defer | full: decisions beyond the capacity wait a step, or that
+    # step searches every environment (exact; agent.ACDZeroAgents.search_overflow)
+    # Fraction of each agent's samples passed through the networks per optimiser step (1.0: all of
+    # them, in minibatches of whole environments). Busy steps carry zero weight in every loss term,
+    # so only the decision points matter; ``update_overflow`` says what happens below 1:
+    # * "full" (exact): the minibatches stay those of whole environments; each agent's decision
+    #   points of a minibatch are gathered first, up to the capacity, and a minibatch in which some
+    #   agent has more decisions than that is computed on all its samples instead (``lax.cond``).
+    #   The gradients equal the full computation's (up to float summation order; tested);
+    # * "drop": per epoch, each agent's decision points first, in random order and spread evenly
+    #   over the minibatches, busy steps filling up; decisions beyond the capacity are left out of
+    #   that epoch (a fresh random subset each epoch; metric ``update_dropped_frac``).
     update_capacity: float = 1.0
+    update_overflow: str = "drop"  # full | drop (above)
     devices: int = 1  # data parallelism: shard the environments over this many devices (0 = all)
 
     def __post_init__(self):
@@ -106,6 +115,10 @@ class TrainConfig:
         for name in ("search_capacity", "update_capacity"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"TrainConfig.{name} must be in (0, 1], got {getattr(self, name)}")
+        if self.search_overflow not in ("defer", "full"):
+            raise ValueError(f"TrainConfig.search_overflow must be 'defer' or 'full', got {self.search_overflow!r}")
+        if self.update_overflow not in ("drop", "full"):
+            raise ValueError(f"TrainConfig.update_overflow must be 'drop' or 'full', got {self.update_overflow!r}")
         if self.act_with not in ("search", "actor"):
             raise ValueError(f"TrainConfig.act_with must be 'search' or 'actor', got {self.act_with!r}")
         if not 0.0 <= self.warmup < 1.0:
@@ -313,7 +326,8 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     if cfg.algo == "dqn_flat":
         raise ValueError("dqn_flat is trained by acdzero_jax.dqn.make_dqn_train, not make_train")
     nets = networks or make_networks(cfg.net)
-    agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages, search_capacity=cfg.search_capacity)
+    agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages, search_capacity=cfg.search_capacity,
+                           search_overflow=cfg.search_overflow)
     vec = VecCC4(env or CC4Env(CC4Config()), cfg.n_envs)
     tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
     T, E, K = cfg.rollout_steps, cfg.n_envs, cfg.unroll_steps
@@ -327,6 +341,14 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
                            update=jnp.int32(0), env_steps=jnp.int32(0), ep_score=jnp.zeros(E))
 
     warm = max(1, int(cfg.warmup * cfg.n_updates))
+
+    def search_full_frac(decision):
+        """Fraction of steps (``decision`` [T, E, 5]) that searched every environment because some
+        agent had more decisions than the search capacity (``search_overflow="full"``)."""
+        m = agents.search_batch(E)
+        if not cfg.uses_search or m >= E or cfg.search_overflow != "full":
+            return jnp.float32(0)
+        return (decision.sum(1) > m).any(-1).mean()
 
     def env_step(carry, key):
         params, env_state, ts, ep_score, done_scores, act_search = carry
@@ -380,6 +402,33 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     n_samples = T * E
     # samples per agent and epoch when compacting (a multiple of the minibatch count)
     m_update = -(-int(np.ceil(cfg.update_capacity * n_samples)) // cfg.n_minibatches) * cfg.n_minibatches
+    # ... and per minibatch of whole environments ("full" overflow)
+    mb_size = n_samples // cfg.n_minibatches
+    mb_capacity = min(mb_size, int(np.ceil(cfg.update_capacity * mb_size)))
+
+    def take_samples(obs, per_agent, unroll, idx):
+        """Each agent's samples ``idx`` [5, M'] of ``obs`` [N] (shared), ``per_agent`` fields
+        [5, N, ...] and ``unroll`` fields [5, K, N] -> per-agent observations [5, M'] and fields."""
+        pa = [jnp.take_along_axis(x, idx.reshape(idx.shape + (1,) * (x.ndim - 2)), axis=1) for x in per_agent]
+        ur = [jnp.take_along_axis(x, idx[:, None, :], axis=2) for x in unroll]
+        return (jax.tree.map(lambda x: x[idx], obs), *pa, *ur)
+
+    def minibatch_grads(params, mb):
+        """``grad_fn`` of a minibatch with shared observations; with ``update_overflow="full"`` and a
+        capacity below 1, on each agent's decision points only unless some agent overflows."""
+        if mb_capacity >= mb_size or cfg.update_overflow != "full":
+            return grad_fn(params, mb)
+        dec = mb[2]  # [5, M]
+
+        def decisions_only():
+            idx = jnp.argsort(~dec, axis=1, stable=True)[:, :mb_capacity]  # [5, capacity]
+            sub = take_samples(mb[0], mb[1:8], mb[8:12], idx)
+            return grad_fn(params, (*sub, mb[12]), shared_obs=False)
+
+        full = (dec.sum(1) > mb_capacity).any()
+        grads, info = jax.lax.cond(full, lambda: grad_fn(params, mb), decisions_only)
+        info["update_full_frac"] = jnp.broadcast_to(full.astype(jnp.float32), (C.N_BLUE,))
+        return grads, info
 
     def collect(runner: RunnerState):
         """Rollout + returns: ``(runner', batch, stats)``; ``batch`` feeds :func:`optimise`."""
@@ -410,6 +459,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
                  pa(tgt), pk(u_act), pk(u_rew), pk(u_val), pk(u_ok), ramp)
         stats = {"episodes": n_done, "score_sum": score_sum, "decisions": dec.sum(), "decision_frac": w.mean(),
                  "deferred_frac": traj.deferred.mean(),
+                 "search_full_frac": search_full_frac(dec),
                  "mean_reward": traj.reward.mean(), "value_mean": (traj.value * w).sum() / jnp.maximum(w.sum(), 1)}
         runner = runner.replace(env_state=env_state, timestep=ts, key=key, env_steps=runner.env_steps + T * E,
                                 ep_score=ep_score)
@@ -426,7 +476,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     def optimise(params, opt_state, batch, key):
         """``n_epochs`` x ``n_minibatches`` optax steps on a batch (see ``TrainConfig.update_capacity``)."""
         data, ramp = batch[:-1], batch[-1]
-        if m_update < n_samples:
+        if m_update < n_samples and cfg.update_overflow == "drop":
             return optimise_compacted(params, opt_state, data, ramp, key)
 
         def epoch(carry, key):
@@ -440,7 +490,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
                 per_agent = [x.reshape(x.shape[:1] + (-1,) + x.shape[3:]) for x in per_agent]
                 unroll = [jnp.take(x, idx, axis=3) for x in data[8:]]
                 unroll = [x.reshape(x.shape[:2] + (-1,)) for x in unroll]
-                return sgd_step(carry, grad_fn(carry[0], (obs, *per_agent, *unroll, ramp)))
+                return sgd_step(carry, minibatch_grads(carry[0], (obs, *per_agent, *unroll, ramp)))
 
             return jax.lax.scan(minibatch, carry, perm)
 
@@ -461,9 +511,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
             mbs = order.reshape(C.N_BLUE, -1, cfg.n_minibatches).transpose(2, 0, 1)  # [n_mb, 5, M]
 
             def minibatch(carry, idx):
-                pa = [jnp.take_along_axis(x, idx.reshape(idx.shape + (1,) * (x.ndim - 2)), axis=1) for x in per_agent]
-                ur = [jnp.take_along_axis(x, idx[:, None, :], axis=2) for x in unroll]
-                mb = (jax.tree.map(lambda x: x[idx], obs), *pa, *ur, ramp)
+                mb = (*take_samples(obs, per_agent, unroll, idx), ramp)
                 return sgd_step(carry, grad_fn(carry[0], mb, shared_obs=False))
 
             return jax.lax.scan(minibatch, carry, mbs)

@@ -1,4 +1,6 @@
 """Search: masking at the root and inside the tree, noise and temperature by mode, both policies."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -113,6 +115,16 @@ def test_search_capacity_searches_deciding_environments_first():
     d = jax.jit(lambda p, k: part.decide(p, obs, k, search=True, train=True))(params5, jax.random.key(4))
     idle = ~np.asarray(obs.busy)
     np.testing.assert_array_equal(np.asarray(d.decision) | np.asarray(d.deferred), idle)
+    # search_overflow="full": where every agent's decisions fit, exactly the capacity search; where
+    # some agent has more, the search of every environment (no decision waits)
+    for capacity in (1.0 / B, (dec.sum(1).max() + 0.5) / B):  # some agent overflows / all fit
+        exact = ACDZeroAgents(NETS, SearchConfig(policy="gumbel"), search_capacity=capacity, search_overflow="full")
+        c = jax.jit(lambda p: exact._search(p, jax.tree.map(pa, views), pa(valid), pa(decision), keys, True))(params5)
+        fits = dec.sum(1).max() <= exact.search_batch(B)
+        ref = dataclasses.replace(part, search_capacity=capacity) if fits else full
+        r = jax.jit(lambda p: ref._search(p, jax.tree.map(pa, views), pa(valid), pa(decision), keys, True))(params5)
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6), c, r)
+        assert (np.asarray(c.searched) | ~dec).all()  # every decision searched
     assert not (np.asarray(d.decision) & np.asarray(d.deferred)).any()
     assert (np.asarray(d.action)[np.asarray(d.deferred)] == G.SLEEP_ACTION).all()
     np.testing.assert_array_equal(np.asarray(d.decision).sum(0), np.minimum(idle.sum(0), B // 2))

@@ -119,7 +119,7 @@ def test_vmap_over_agents_equals_each_agent_alone():
                      grads, g_i)
 
 
-def test_compacted_update_equals_the_full_batch_update_when_every_decision_fits():
+def test_capacity_updates_against_the_full_batch_update():
     # one epoch, one minibatch: leaving out only busy (zero-weight) samples changes nothing
     full_cfg = dataclasses.replace(SMOKE, n_minibatches=1)
     _, _, full = make_train(full_cfg)
@@ -141,6 +141,23 @@ def test_compacted_update_equals_the_full_batch_update_when_every_decision_fits(
     expected = np.maximum(dec.sum(1) - int(np.ceil(0.25 * n / 2) * 2), 0).sum() / dec.sum()
     np.testing.assert_allclose(float(m3["update_dropped_frac"]), expected, rtol=1e-6)
     chex.assert_tree_all_finite(p3)
+    # update_overflow="full": decisions-only minibatches when every agent's decisions fit, the whole
+    # minibatch otherwise; either way the update is the full computation's
+    assert most > 1
+    for capacity, full_frac in (((most + 0.5) / n, 0.0), (0.5 / n, 1.0)):  # fits / some agent overflows
+        _, _, exact = make_train(dataclasses.replace(full_cfg, update_capacity=capacity, update_overflow="full"))
+        p4, _, m4 = jax.jit(exact.optimise)(runner.params, runner.opt_state, batch, key)
+        assert float(m4["update_full_frac"]) == full_frac
+        np.testing.assert_allclose(float(m4["loss"]), float(m1["loss"]), rtol=1e-4)
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-6),
+                     p1, p4)
+
+
+def test_overflow_modes_are_validated():
+    with pytest.raises(ValueError, match="update_overflow"):
+        TrainConfig(update_overflow="skip")
+    with pytest.raises(ValueError, match="search_overflow"):
+        TrainConfig(search_overflow="skip")
 
 
 @pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo"])
