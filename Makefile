@@ -30,7 +30,7 @@ test-slow: $(STAMP)
 test-parallel: $(STAMP)
 	$(PY) -m pytest -q -m multiprocess tests/test_parallel.py
 
-# a few minutes on 2 cores: the headline configurations (bench-full: every configuration, ~30 min on 2 cores)
+# a few minutes on 2 cores: the headline configurations (bench-full: every configuration, ~45 min on 2 cores)
 bench: $(STAMP)
 	$(PY) -m experiments.bench_env --batches 1 2048 --out results/bench_env_quick.json
 	$(PY) -m experiments.bench_agent --quick --out results/bench_agent_quick.json

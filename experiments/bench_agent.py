@@ -1,6 +1,6 @@
 """jit benchmarks of the agent: graph encoder, search, actor latency, train step, end-to-end training.
 
-    python -m experiments.bench_agent [--parts encoder search actor train] [--quick] [--out results/bench_agent.json]
+    python -m experiments.bench_agent [--parts encoder search actor train interleaved] [--quick] [--out FILE]
 
 Every configuration runs in its own fresh process with the persistent compilation cache off, so
 its compile time (first call minus the steady-state median) and peak resident memory are its
@@ -16,7 +16,10 @@ on with ``block_until_ready``. Parts:
   ``ACDZeroAgents.act`` for a whole environment (graph building for 5 agents included);
 * ``train``    -- the ``cpu`` preset's collection (rollout + targets) and optimisation (the fused
   PPO + distillation + value optax steps under ``vmap`` over agents), per algorithm; an update is
-  exactly the two, so end-to-end env-steps/s = env-steps per update / (collect + optimise).
+  exactly the two, so end-to-end env-steps/s = env-steps per update / (collect + optimise);
+* ``interleaved`` -- whole updates of several ``--set`` variants of the ``cpu`` preset in one
+  process, alternating (this shared VM's speed drifts within minutes; alternating keeps a
+  comparison fair): the exact capacities of ``cpu`` against its full computation.
 """
 from __future__ import annotations
 
@@ -32,16 +35,20 @@ DEFAULTS = {
     + [{"policy": "gumbel", "batch": b, "candidates": 24} for b in (1, 16, 80)],
     "actor": [{"what": "agent"}, {"what": "env"}],
     "train": [{"algo": "acdzero", "preset": "cpu", "set": ["search.num_candidates=0"]},  # full search tree
+              {"algo": "acdzero", "preset": "cpu", "set": ["search_capacity=1", "update_capacity=1"]},  # no capacities
               {"algo": "acdzero", "preset": "cpu"},
-              {"algo": "acdzero", "preset": "cpu", "set": ["search_capacity=0.625", "update_capacity=0.625"]},
+              {"algo": "acdzero", "preset": "cpu", "set": ["search_overflow=defer", "update_overflow=drop"]},
               {"algo": "acdzero", "preset": "cpu-fast"},
               {"algo": "acdzero", "preset": "cpu", "search": "muzero"}, {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
+    # the exact capacities of the cpu preset against its full computation, in one process
+    "interleaved": [{"variants": [[], ["search_capacity=1", "update_capacity=1"]]}],
 }
 QUICK = {  # ``--quick`` (what ``make bench`` runs): the headline configurations only
     "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],
     "search": [{"policy": p, "batch": 16} for p in ("muzero", "gumbel")] + [{"policy": "gumbel", "batch": 16, "candidates": 24}],
     "actor": [{"what": "agent"}],
     "train": [{"algo": "acdzero", "preset": "cpu"}, {"algo": "acdzero", "preset": "cpu-fast"}],
+    "interleaved": [],
 }
 TARGETS = {"search_decisions_per_s": 2000, "train_env_steps_per_s": 1000, "actor_ms": 1.0}
 
@@ -156,6 +163,7 @@ def train(algo: str, search: str | None = None, preset: str = "cpu", set: list[s
     c_first, c_med, _ = time_fn(lambda r: collect(r)[1], runner, repeats=3)
     _, batch, stats = collect(runner)
     o_first, o_med, _ = time_fn(optimise, runner.params, runner.opt_state, batch, jax.random.key(4), repeats=3)
+    info = optimise(runner.params, runner.opt_state, batch, jax.random.key(4))[2]
     # ``update`` is exactly ``collect`` then ``optimise``; timing the two jitted halves (one compile
     # each) gives its breakdown without compiling it a third time
     steps = cfg.steps_per_update
@@ -164,10 +172,44 @@ def train(algo: str, search: str | None = None, preset: str = "cpu", set: list[s
     return {"algo": algo, "config": label, "search": cfg.search.policy if uses_search else "-",
             "env_steps_per_update": steps, "collect_s": c_med, "optimise_s": o_med, "update_s": c_med + o_med,
             "compile_s": (c_first - c_med) + (o_first - o_med), "env_steps_per_s": steps / (c_med + o_med),
-            "deferred_frac": float(stats["deferred_frac"]), "decision_frac": float(stats["decision_frac"])}
+            "deferred_frac": float(stats["deferred_frac"]), "decision_frac": float(stats["decision_frac"]),
+            "search_full_frac": float(stats.get("search_full_frac", 0.0)),
+            "update_full_frac": float(info.get("update_full_frac", 0.0))}
 
 
-PARTS = {"encoder": encoder, "search": search, "actor": actor, "train": train}
+def interleaved(variants: list, preset: str = "cpu", updates: int = 12):
+    """Update time of several ``--set`` variants of a preset in one process, alternating their
+    successive updates (after each one's compiling first update), so that a drift of the
+    machine's speed hits all of them alike. One row per variant."""
+    import statistics
+    import time
+
+    import jax
+
+    from acdzero_jax.config import TRAIN_PRESETS, apply_overrides
+    from acdzero_jax.train import make_train
+
+    state = []
+    for sets in variants:
+        cfg = apply_overrides(TRAIN_PRESETS[preset], list(sets))
+        init, update, _ = make_train(cfg)
+        update = jax.jit(update)
+        runner = jax.jit(init)(jax.random.key(0))
+        t0 = time.perf_counter()
+        runner, m = update(runner)
+        jax.block_until_ready(m)
+        state.append([update, runner, time.perf_counter() - t0, [], cfg.steps_per_update])
+    for _ in range(updates):
+        for s in state:
+            t0 = time.perf_counter()
+            s[1], m = s[0](s[1])
+            jax.block_until_ready(m)
+            s[3].append(time.perf_counter() - t0)
+    return [{"config": " ".join([preset] + list(sets)), "first_update_s": s[2], "median_update_s": statistics.median(s[3]),
+             "env_steps_per_s": s[4] / statistics.median(s[3]), "updates_s": s[3]} for sets, s in zip(variants, state)]
+
+
+PARTS = {"encoder": encoder, "search": search, "actor": actor, "train": train, "interleaved": interleaved}
 COLUMNS = {
     "encoder": [("representation", "net", ""), ("batch", "batch", "d"), ("decisions_per_s", "decisions/s", ".0f"),
                 ("us_per_decision", "us/decision", ".1f"), ("compile_s", "compile s", ".1f"),
@@ -181,7 +223,10 @@ COLUMNS = {
               ("collect_s", "collect s", ".2f"),
               ("optimise_s", "optimise s", ".2f"), ("update_s", "update s", ".2f"),
               ("env_steps_per_s", "env-steps/s", ".0f"), ("deferred_frac", "deferred", ".3f"),
+              ("search_full_frac", "full search", ".2f"), ("update_full_frac", "full update", ".2f"),
               ("compile_s", "compile s", ".1f"), ("peak_rss_mb", "peak MB", ".0f")],
+    "interleaved": [("config", "config", ""), ("median_update_s", "update s", ".3f"),
+                    ("env_steps_per_s", "env-steps/s", ".0f"), ("first_update_s", "first update s", ".1f")],
 }
 
 
@@ -198,14 +243,21 @@ def main(argv=None):
         if part == "train":
             kwargs.setdefault("search", None)
         row = PARTS[part](**kwargs)
+        if isinstance(row, list):  # interleaved: one row per variant, one process
+            print(json.dumps(row))
+            return
         row["peak_rss_mb"] = peak_rss_mb()
         print(json.dumps(row))
         return
     results = {}
     for part in a.parts:
         rows = []
-        for spec in (QUICK if a.quick else DEFAULTS)[part]:
-            rows.append(run_isolated("experiments.bench_agent", ["--spec", json.dumps([part, spec])]))
+        specs = (QUICK if a.quick else DEFAULTS)[part]
+        if not specs:
+            continue
+        for spec in specs:
+            out = run_isolated("experiments.bench_agent", ["--spec", json.dumps([part, spec])])
+            rows += out if isinstance(out, list) else [out]
             print(f"  {part} {spec}: done", flush=True)
         results[part] = rows
         print(f"\n[{part}]")
