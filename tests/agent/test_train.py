@@ -130,7 +130,8 @@ def test_capacity_updates_against_the_full_batch_update():
     assert most < n, "every sample is a decision: nothing to compact (choose another seed)"
     _, _, compact = make_train(dataclasses.replace(full_cfg, update_capacity=(most + 0.5) / n))
     key = jax.random.key(6)
-    p1, _, m1 = jax.jit(full.optimise)(runner.params, runner.opt_state, batch, key)
+    full_opt = jax.jit(full.optimise)
+    p1, _, m1 = full_opt(runner.params, runner.opt_state, batch, key)
     p2, _, m2 = jax.jit(compact.optimise)(runner.params, runner.opt_state, batch, key)
     assert float(m2["update_dropped_frac"]) == 0.0
     np.testing.assert_allclose(float(m2["loss"]), float(m1["loss"]), rtol=1e-4)
@@ -142,15 +143,17 @@ def test_capacity_updates_against_the_full_batch_update():
     np.testing.assert_allclose(float(m3["update_dropped_frac"]), expected, rtol=1e-6)
     chex.assert_tree_all_finite(p3)
     # update_overflow="full": decisions-only minibatches when every agent's decisions fit, the whole
-    # minibatch otherwise; either way the update is the full computation's
-    assert most > 1
-    for capacity, full_frac in (((most + 0.5) / n, 0.0), (0.5 / n, 1.0)):  # fits / some agent overflows
-        _, _, exact = make_train(dataclasses.replace(full_cfg, update_capacity=capacity, update_overflow="full"))
-        p4, _, m4 = jax.jit(exact.optimise)(runner.params, runner.opt_state, batch, key)
+    # minibatch otherwise (here: agent 0 deciding at every step); either way the full update
+    _, _, exact = make_train(dataclasses.replace(full_cfg, update_capacity=(most + 0.5) / n, update_overflow="full"))
+    exact_opt = jax.jit(exact.optimise)
+    overflowing = batch[:2] + (batch[2].at[0].set(True),) + batch[3:]
+    for b, full_frac in ((batch, 0.0), (overflowing, 1.0)):
+        p_full, _, m_full = (p1, None, m1) if full_frac == 0.0 else full_opt(runner.params, runner.opt_state, b, key)
+        p4, _, m4 = exact_opt(runner.params, runner.opt_state, b, key)
         assert float(m4["update_full_frac"]) == full_frac
-        np.testing.assert_allclose(float(m4["loss"]), float(m1["loss"]), rtol=1e-4)
-        jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-6),
-                     p1, p4)
+        np.testing.assert_allclose(float(m4["loss"]), float(m_full["loss"]), rtol=1e-4)
+        jax.tree.map(lambda a, c: np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-3, atol=1e-6),
+                     p_full, p4)
 
 
 def test_overflow_modes_are_validated():
