@@ -46,6 +46,17 @@ def summary_messages(obs: BlueObservation) -> jax.Array:
                       running & (verb == C.B_REMOVE), hot >= 2, obs.busy], axis=1)
 
 
+def capacity_count(fraction: float, n: int) -> int:
+    """Items kept out of ``n`` by a capacity ``fraction`` in (0, 1]: ``ceil(fraction * n)``, at least 1."""
+    return min(n, max(1, int(np.ceil(fraction * n))))
+
+
+def decisions_first(decision, m: int):
+    """int32[5, m]: per agent (row of ``decision`` [5, N]), the indices of its decision points
+    first, in order, then its other entries -- the first ``m``."""
+    return jnp.argsort(~decision, axis=1, stable=True)[:, :m]
+
+
 def per_agent(tree):
     """``[B, 5, ...]`` -> ``[5, B, ...]``."""
     return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tree)
@@ -157,7 +168,7 @@ class ACDZeroAgents:
 
     def search_batch(self, n: int) -> int:
         """Environments searched per agent and step out of ``n`` (``ceil(search_capacity * n)``)."""
-        return n if self.search_capacity >= 1.0 else min(n, max(1, int(np.ceil(self.search_capacity * n))))
+        return capacity_count(self.search_capacity, n)
 
     def _search(self, params, views, valid, decision, keys, train: bool):
         """Per-agent search over ``[5, B, ...]`` inputs -> SearchResult fields ``[5, B, ...]``."""
@@ -188,7 +199,7 @@ class ACDZeroAgents:
 
     def _search_first(self, params, views, valid, decision, keys, train: bool, m: int):
         """Search each agent's first ``m`` deciding environments (the others count as not searched)."""
-        order = jnp.argsort(~decision, axis=1, stable=True)[:, :m]  # [5, m]: deciding environments first
+        order = decisions_first(decision, m)  # [5, m]: deciding environments first
 
         def pick(x):
             return jnp.take_along_axis(x, order.reshape(order.shape + (1,) * (x.ndim - 2)), axis=1)

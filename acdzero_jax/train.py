@@ -38,7 +38,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from acdzero_jax.agent import ACDZeroAgents, map_agents
+from acdzero_jax.agent import ACDZeroAgents, capacity_count, decisions_first, map_agents
 from acdzero_jax.dqn import DQNConfig
 from acdzero_jax.envs.cc4 import CC4Config, CC4Env
 from acdzero_jax.envs.cc4 import constants as C
@@ -404,7 +404,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     m_update = -(-int(np.ceil(cfg.update_capacity * n_samples)) // cfg.n_minibatches) * cfg.n_minibatches
     # ... and per minibatch of whole environments ("full" overflow)
     mb_size = n_samples // cfg.n_minibatches
-    mb_capacity = min(mb_size, int(np.ceil(cfg.update_capacity * mb_size)))
+    mb_capacity = capacity_count(cfg.update_capacity, mb_size)
 
     def take_samples(obs, per_agent, unroll, idx):
         """Each agent's samples ``idx`` [5, M'] of ``obs`` [N] (shared), ``per_agent`` fields
@@ -421,7 +421,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         dec = mb[2]  # [5, M]
 
         def decisions_only():
-            idx = jnp.argsort(~dec, axis=1, stable=True)[:, :mb_capacity]  # [5, capacity]
+            idx = decisions_first(dec, mb_capacity)  # [5, capacity]
             sub = take_samples(mb[0], mb[1:8], mb[8:12], idx)
             return grad_fn(params, (*sub, mb[12]), shared_obs=False)
 
