@@ -150,8 +150,11 @@ class ACDZeroAgents:
             decision = decision & out.searched.T
             # PPO's baseline is the critic's root value (not the search value), and its ratio is taken
             # against the actor at collection time (see train.py)
-            actor_action = jax.random.categorical(k_actor, out.prior_logits, -1).astype(jnp.int32)
-            action = jnp.where(act_with_search & out.searched, out.action, actor_action)
+            # only searched agents decide (the others submit Sleep), so the actor's own sample is
+            # needed only when not acting with the search (a scalar: the draw is skipped otherwise)
+            action = jax.lax.cond(
+                act_with_search, lambda: out.action,
+                lambda: jax.random.categorical(k_actor, out.prior_logits, -1).astype(jnp.int32))
             weights, value = out.action_weights, out.prior_value
             logp = jnp.take_along_axis(jax.nn.log_softmax(out.prior_logits, -1), action[..., None], -1)[..., 0]
         else:
@@ -189,8 +192,8 @@ class ACDZeroAgents:
         (small, overhead-bound) tree operations per step."""
         run = make_search(self.networks, self.search_cfg)
         roots = map_agents(self.networks, lambda p, o, v: root_outputs(self.networks, p, o, v), params, views, valid)
-        return jax.vmap(lambda p, r, lg, val, v, k: run.from_root(p, r, lg, val, v, k, train))(
-            params, *roots, valid, keys)
+        search = functools.partial(run.from_root, train=train, axis_name="agent")
+        return jax.vmap(search, axis_name="agent")(params, *roots, valid, keys)
 
     def _search_all(self, params, views, valid, keys, train: bool):
         out = self._search_views(params, views, valid, keys, train)

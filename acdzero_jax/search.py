@@ -53,6 +53,12 @@ class SearchConfig:
     # gumbel only: 0 = the tree spans all actions; C > 0 = it spans the C root candidates with the largest
     # Gumbel-perturbed prior (see ``candidate_gumbel_policy``; must exceed max_num_considered_actions)
     num_candidates: int = 0
+    # gumbel with num_candidates only: when every simulation must expand a new child of the root
+    # (num_simulations <= max_num_considered_actions and at least num_simulations valid candidates
+    # at every root of the batch), evaluate those children in one batched network call and write
+    # the tree mctx.search would build, instead of running mctx's 16 sequential simulations; the
+    # same output (``root_children_tree``, tested). False: always mctx.search.
+    batched_root_expansion: bool = True
 
     def __post_init__(self):
         if self.policy not in ("muzero", "gumbel"):
@@ -113,7 +119,10 @@ def make_search(networks: AgentNetworks, cfg: SearchConfig):
 
 
 def make_root_search(networks: AgentNetworks, cfg: SearchConfig):
-    """``from_root(params, root, logits, value, valid, key, train) -> SearchOutput`` (see make_search)."""
+    """``from_root(params, root, logits, value, valid, key, train, axis_name=None) -> SearchOutput``
+    (see make_search). ``axis_name``: when ``from_root`` is ``vmap``-ped (over agents), that vmap's
+    axis name, so that the choice of ``SearchConfig.batched_root_expansion``'s path is taken once for
+    all of them (a data-dependent ``lax.cond`` under ``vmap`` would otherwise run both paths)."""
     c_base = 1e12 if cfg.pb_c_base is None else cfg.pb_c_base  # log((N + c_base + 1)/c_base) -> 0
 
     def recurrent_fn(rparams, rng, action, embedding):
@@ -127,7 +136,7 @@ def make_root_search(networks: AgentNetworks, cfg: SearchConfig):
 
     qtransform = functools.partial(mctx.qtransform_completed_by_mix_value, value_scale=cfg.gumbel_value_scale)
 
-    def from_root(params, root, logits, value, valid, key, train: bool) -> SearchOutput:
+    def from_root(params, root, logits, value, valid, key, train: bool, axis_name=None) -> SearchOutput:
         root_out = mctx.RootFnOutput(prior_logits=logits, value=value, embedding=root.latent)
         key, _ = jax.random.split(key)  # (the second half was reserved for sampling; kept for reproducibility)
         temperature = cfg.train_temperature if train else cfg.eval_temperature
@@ -147,7 +156,9 @@ def make_root_search(networks: AgentNetworks, cfg: SearchConfig):
                       max_num_considered_actions=cfg.max_num_considered_actions, gumbel_scale=1.0 if train else 0.0,
                       qtransform=qtransform)
             if cfg.num_candidates:
-                out = candidate_gumbel_policy(num_candidates=cfg.num_candidates, **kw)
+                out = candidate_gumbel_policy(num_candidates=cfg.num_candidates,
+                                              batched_root_expansion=cfg.batched_root_expansion,
+                                              axis_name=axis_name, **kw)
             else:
                 out = mctx.gumbel_muzero_policy(**kw)
             weights = out.action_weights
@@ -160,7 +171,8 @@ def make_root_search(networks: AgentNetworks, cfg: SearchConfig):
 
 
 def candidate_gumbel_policy(params, rng_key, root, recurrent_fn, num_simulations, invalid_actions, *,
-                            num_candidates: int, max_num_considered_actions: int, gumbel_scale, qtransform):
+                            num_candidates: int, max_num_considered_actions: int, gumbel_scale, qtransform,
+                            batched_root_expansion: bool = True, axis_name=None):
     """``mctx.gumbel_muzero_policy`` with the tree restricted to ``num_candidates`` root actions.
 
     ``params = (net_params, keys [B, ...] (networks.Root.keys), valid [B, A])`` and ``recurrent_fn`` as
@@ -181,6 +193,16 @@ def candidate_gumbel_policy(params, rng_key, root, recurrent_fn, num_simulations
     phase visits m distinct children), and also whenever all valid actions are candidates, the
     output equals ``mctx.gumbel_muzero_policy``'s (tested). Otherwise imagined trajectories below
     the root choose among the candidates only, as in Sampled MuZero (Hubert et al., 2021).
+
+    Batched root expansion (``batched_root_expansion``, the default): with ``num_simulations`` (n)
+    <= m and at least n valid candidates at every root, sequential halving's first phase gives
+    every simulation a new root child, the next best of ``prior + g`` -- candidate ``i`` is
+    expanded by simulation ``i``, and no simulation goes deeper. Then the n children are evaluated
+    in one batched ``recurrent_fn`` call and the tree mctx.search would build is written directly
+    (:func:`root_children_tree`; equal field by field, tested), instead of n sequential
+    simulations of small gathers, scatters and ``while`` loops. Any other batch runs mctx.search
+    (a ``lax.cond`` on one flag for the whole batch; under ``vmap``, pass the vmapped axis's
+    ``axis_name`` so that the flag is reduced over it and only one branch runs).
     """
     net_params, keys, valid = params
     rng_key, gumbel_rng = jax.random.split(rng_key)  # the same draw as mctx.gumbel_muzero_policy's
@@ -197,8 +219,8 @@ def candidate_gumbel_policy(params, rng_key, root, recurrent_fn, num_simulations
         return out.replace(prior_logits=jnp.take_along_axis(out.prior_logits, cand_, -1)), nxt
 
     sub_root = root.replace(prior_logits=take(prior))
-    tree = mctx.search(
-        params=(cand, net_params), rng_key=rng_key, root=sub_root, recurrent_fn=sub_recurrent_fn,
+    tree_search = functools.partial(
+        mctx.search, rng_key=rng_key, root=sub_root,
         root_action_selection_fn=functools.partial(
             mctx.gumbel_muzero_root_action_selection, num_simulations=num_simulations,
             max_num_considered_actions=max_num_considered_actions, qtransform=qtransform),
@@ -206,6 +228,25 @@ def candidate_gumbel_policy(params, rng_key, root, recurrent_fn, num_simulations
                                                        qtransform=qtransform),
         num_simulations=num_simulations, invalid_actions=cand_invalid,
         extra_data=mctx.GumbelMuZeroExtraData(root_gumbel=take(gumbel)))
+    n = num_simulations
+
+    def deep():
+        return tree_search(params=(cand, net_params), recurrent_fn=sub_recurrent_fn)
+
+    def shallow():
+        # every simulation expands a new root child, the i-th best candidate (see the docstring):
+        # evaluate the first n candidates in one batched call and write the tree mctx would build
+        out, nxt = jax.vmap(sub_recurrent_fn, in_axes=(None, None, 1, None), out_axes=1)(
+            (cand, net_params), rng_key, jnp.broadcast_to(jnp.arange(n), (cand.shape[0], n)), root.embedding)
+        return root_children_tree(sub_root, out, nxt, cand_invalid, take(gumbel))
+
+    if n > min(max_num_considered_actions, num_candidates) or not batched_root_expansion:
+        tree = deep()
+    else:
+        ok = jnp.all((~cand_invalid).sum(-1) >= n)
+        if axis_name is not None:
+            ok = jax.lax.pmin(ok.astype(jnp.int32), axis_name) > 0
+        tree = jax.lax.cond(ok, shallow, deep)
     visits = tree.summary().visit_counts  # [B, C]
     considered_visit = visits.max(-1, keepdims=True)
     completed = jax.vmap(qtransform, in_axes=(0, None))(tree, tree.ROOT_INDEX)  # [B, C]
@@ -221,6 +262,43 @@ def candidate_gumbel_policy(params, rng_key, root, recurrent_fn, num_simulations
     completed_all = jnp.broadcast_to(fill[:, None], prior.shape).at[rows, cand].set(completed)
     weights = jax.nn.softmax(masked_logits(prior + completed_all, ~invalid_actions))
     return mctx.PolicyOutput(action=action, action_weights=weights, search_tree=tree)
+
+
+def root_children_tree(root: mctx.RootFnOutput, children: mctx.RecurrentFnOutput, embeddings, invalid_actions,
+                       root_gumbel) -> mctx.Tree:
+    """The Gumbel MuZero search tree after ``n`` simulations that each expanded a new child of the root.
+
+    ``children`` ([B, n] fields, prior logits [B, n, A]) and ``embeddings`` ([B, n, ...]) are the
+    ``recurrent_fn`` outputs of root actions ``0..n-1``, expanded in this order (node ``i + 1`` is
+    action ``i``); ``invalid_actions`` bool[B, A]. The fields are those ``mctx.search`` writes
+    (``expand`` + ``backward`` at depth one); the root's value is the mean of its value and the
+    children's ``reward + discount * value`` (mctx's running mean, up to rounding; tested).
+    """
+    B, n = children.reward.shape
+    A = root.prior_logits.shape[-1]
+    pad = lambda x, fill=0: jnp.concatenate(  # noqa: E731  [B, n] -> [B, A]
+        [x, jnp.full((B, A - n), fill, x.dtype)], axis=1)
+    on_root = lambda row, fill=0: jnp.concatenate(  # noqa: E731  root row [B, A] -> [B, n + 1, A]
+        [row[:, None], jnp.full((B, n, A), fill, row.dtype)], axis=1)
+    below_root = lambda x, first: jnp.concatenate([jnp.full((B, 1), first, x.dtype), x], axis=1)  # noqa: E731
+    q = children.reward + children.discount * children.value
+    root_value = (root.value + q.sum(-1)) / (n + 1.0)
+    actions = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (B, n))
+    return mctx.Tree(
+        node_visits=below_root(jnp.ones((B, n), jnp.int32), n + 1),
+        raw_values=jnp.concatenate([root.value[:, None], children.value], axis=1),
+        node_values=jnp.concatenate([root_value[:, None], children.value], axis=1),
+        parents=below_root(jnp.zeros((B, n), jnp.int32), mctx.Tree.NO_PARENT),
+        action_from_parent=below_root(actions, mctx.Tree.NO_PARENT),
+        children_index=on_root(pad(actions + 1, mctx.Tree.UNVISITED), mctx.Tree.UNVISITED),
+        children_prior_logits=jnp.concatenate([root.prior_logits[:, None], children.prior_logits], axis=1),
+        children_values=on_root(pad(children.value)),
+        children_visits=on_root(pad(jnp.ones((B, n), jnp.int32))),
+        children_rewards=on_root(pad(children.reward)),
+        children_discounts=on_root(pad(children.discount)),
+        embeddings=jax.tree.map(lambda r, e: jnp.concatenate([r[:, None], e], axis=1), root.embedding, embeddings),
+        root_invalid_actions=invalid_actions,
+        extra_data=mctx.GumbelMuZeroExtraData(root_gumbel=root_gumbel))
 
 
 def actor_policy(networks: AgentNetworks):

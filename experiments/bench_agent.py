@@ -32,16 +32,20 @@ from experiments._bench import machine_info, peak_rss_mb, print_table, run_isola
 DEFAULTS = {
     "encoder": [{"representation": r, "batch": b} for r in ("gnn", "gcn", "mlp") for b in (1, 80, 512)],
     "search": [{"policy": p, "batch": b} for p in ("muzero", "gumbel") for b in (1, 16, 80)]
-    + [{"policy": "gumbel", "batch": b, "candidates": 24} for b in (1, 16, 80)],
+    + [{"policy": "gumbel", "batch": b, "candidates": 24} for b in (1, 16, 80)]
+    + [{"policy": "gumbel", "batch": b, "candidates": 24, "batched_root_expansion": False} for b in (16, 80)],
     "actor": [{"what": "agent"}, {"what": "env"}],
     "train": [{"algo": "acdzero", "preset": "cpu", "set": ["search.num_candidates=0"]},  # full search tree
               {"algo": "acdzero", "preset": "cpu", "set": ["search_capacity=1", "update_capacity=1"]},  # no capacities
               {"algo": "acdzero", "preset": "cpu"},
+              {"algo": "acdzero", "preset": "cpu", "set": ["search.batched_root_expansion=false"]},
               {"algo": "acdzero", "preset": "cpu", "set": ["search_overflow=defer", "update_overflow=drop"]},
               {"algo": "acdzero", "preset": "cpu-fast"},
               {"algo": "acdzero", "preset": "cpu", "search": "muzero"}, {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
-    # the exact capacities of the cpu preset against its full computation, in one process
-    "interleaved": [{"variants": [[], ["search_capacity=1", "update_capacity=1"]]}],
+    # the exact capacities of the cpu preset against its full computation, and against mctx.search
+    # for every search (no batched root expansion), in one process
+    "interleaved": [{"variants": [[], ["search_capacity=1", "update_capacity=1"],
+                                  ["search.batched_root_expansion=false"]]}],
 }
 QUICK = {  # ``--quick`` (what ``make bench`` runs): the headline configurations only
     "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],
@@ -98,28 +102,36 @@ def encoder(representation: str, batch: int):
             "decisions_per_s": batch / med, "us_per_decision": 1e6 * med / batch}
 
 
-def search(policy: str, batch: int, candidates: int = 0):
+def search(policy: str, batch: int, candidates: int = 0, batched_root_expansion: bool = True):
     import dataclasses
+    import functools
 
     import jax
 
     from acdzero_jax.agent import map_agents
-    from acdzero_jax.search import SearchConfig, make_search
+    from acdzero_jax.search import SearchConfig, make_search, root_outputs
 
     nets, params = _setup()
     views, valid, _ = _views(batch, "graph")
-    run = make_search(nets, dataclasses.replace(SearchConfig(), policy=policy, num_candidates=candidates))
+    run = make_search(nets, dataclasses.replace(SearchConfig(), policy=policy, num_candidates=candidates,
+                                                batched_root_expansion=batched_root_expansion))
     keys = jax.random.split(jax.random.key(2), 5)
 
     @jax.jit
-    def all_agents(params, views, valid, keys):  # as in training: compact graphs for agents 0..3
-        out = map_agents(nets, lambda p, o, v, k: run(p, o, v, k, True), params, views, valid, keys)
+    def all_agents(params, views, valid, keys):  # as in training (ACDZeroAgents._search_views):
+        # roots per group (compact graphs for agents 0..3), then one search vmapped over the agents
+        roots = map_agents(nets, lambda p, o, v: root_outputs(nets, p, o, v), params, views, valid)
+        search = functools.partial(run.from_root, train=True, axis_name="agent")
+        out = jax.vmap(search, axis_name="agent")(params, *roots, valid, keys)
         return out.action, out.action_weights
 
     first, med, _ = time_fn(all_agents, params, views, valid, keys, repeats=10)
     _, weights = all_agents(params, views, valid, keys)
     support = float((weights > 0).sum(-1).mean())  # root actions the search policy gives weight to
-    return {"policy": policy + (f" ({candidates} candidates)" if candidates else ""), "batch": batch, "agents": 5,
+    label = policy + (f" ({candidates} candidates)" if candidates else "")
+    if candidates and not batched_root_expansion:
+        label += ", mctx.search only"
+    return {"policy": label, "batch": batch, "agents": 5,
             "simulations": 16, "compile_s": first - med,
             "median_call_s": med, "decisions_per_s": 5 * batch / med, "policy_support": support}
 

@@ -160,3 +160,77 @@ def test_candidate_config_is_checked():
         SearchConfig(policy="muzero", num_candidates=32)
     with pytest.raises(ValueError, match="exceed"):
         SearchConfig(policy="gumbel", num_candidates=16, max_num_considered_actions=16)
+
+
+_TREE_FIELDS = ("node_visits", "raw_values", "node_values", "parents", "action_from_parent", "children_index",
+                "children_prior_logits", "children_values", "children_visits", "children_rewards",
+                "children_discounts", "embeddings", "root_invalid_actions")
+
+
+def _tree_fields(tree):
+    return {f: np.asarray(getattr(tree, f)) for f in _TREE_FIELDS}
+
+
+@pytest.mark.parametrize("train", [True, False])
+def test_batched_root_expansion_writes_mctx_tree(train):
+    """When every simulation expands a new root child, the tree written from one batched evaluation
+    of the root's children (root_children_tree) is the one mctx.search builds, field by field."""
+    base = dict(num_simulations=8, max_num_considered_actions=8, num_candidates=12, gumbel_value_scale=0.05)
+    for i in range(2):
+        key = jax.random.key(60 + i)
+        fast = run("gumbel", train, key, batched_root_expansion=True, **base)
+        slow = run("gumbel", train, key, batched_root_expansion=False, **base)
+        assert int(np.asarray(slow.tree.parents)[:, 1:].max()) == 0  # (the precondition: depth one)
+        f, s = _tree_fields(fast.tree), _tree_fields(slow.tree)
+        for name in f:
+            np.testing.assert_allclose(f[name], s[name], rtol=1e-5, atol=1e-6, err_msg=name)
+        np.testing.assert_array_equal(np.asarray(fast.action), np.asarray(slow.action))
+        np.testing.assert_allclose(np.asarray(fast.action_weights), np.asarray(slow.action_weights), atol=1e-6)
+
+
+def test_batched_root_expansion_falls_back_to_mctx_search():
+    """A root with fewer valid candidates than simulations revisits children: the whole batch then
+    takes mctx.search, also when the search is vmapped (over agents) with an axis name."""
+    from acdzero_jax.search import root_outputs
+
+    cfg = SearchConfig(policy="gumbel", num_simulations=8, max_num_considered_actions=8, num_candidates=12)
+    search, ref = (make_search(NETS, dataclasses.replace(cfg, batched_root_expansion=b)) for b in (True, False))
+    few = MASK.at[0].set(False).at[0, :3].set(True)  # root 0: 3 valid actions < 8 simulations
+    masks = jnp.stack([MASK, few])
+    keys = jax.random.split(jax.random.key(70), 2)
+
+    def one(m, k):
+        tree = search.from_root(PARAMS, *root_outputs(NETS, PARAMS, OBS, m), m, k, True, axis_name="agent").tree
+        return tree.parents, tree.node_values
+
+    parents, values = jax.jit(jax.vmap(one, axis_name="agent"))(masks, keys)
+    assert int(parents[1, 0, 1:].max()) > 0  # root 0 of the second batch goes below depth one ...
+    for a in range(2):  # ... and each batch equals its own mctx search
+        r = jax.jit(lambda m, k: ref(PARAMS, OBS, m, k, True).tree)(masks[a], keys[a])
+        np.testing.assert_array_equal(np.asarray(parents[a]), np.asarray(r.parents))
+        np.testing.assert_allclose(np.asarray(values[a]), np.asarray(r.node_values), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.slow  # compiles a 5-agent decide and search (~1 min on 2 cores)
+def test_decide_acts_with_the_search_or_samples_the_actor():
+    """``act_with_search`` (traced): deciding agents take the search's action, or else a sample of
+    the actor's prior drawn with the actor's key (the draw is skipped when acting with the search)."""
+    from acdzero_jax.agent import ACDZeroAgents
+
+    params5 = jax.vmap(NETS.init)(jax.random.split(jax.random.key(0), 5))
+    agents = ACDZeroAgents(NETS, SearchConfig(policy="gumbel"))
+    obs = TS.observation
+    key = jax.random.key(9)
+    decide = jax.jit(lambda p, act: agents.decide(p, obs, key, search=True, train=True, act_with_search=act))
+    k_search, k_actor = jax.random.split(key)
+    views, valid, decision = agents.views(obs)
+    pa = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
+    out = jax.jit(lambda p: agents._search(p, jax.tree.map(pa, views), pa(valid), pa(decision),
+                                           jax.random.split(k_search, 5), True))(params5)
+    dec = np.asarray(decision)
+    assert dec.any()
+    with_search, with_actor = decide(params5, True), decide(params5, False)
+    np.testing.assert_array_equal(np.asarray(with_search.action)[dec], np.asarray(pa(out.action))[dec])
+    sampled = jax.random.categorical(k_actor, out.prior_logits, -1)
+    np.testing.assert_array_equal(np.asarray(with_actor.action)[dec], np.asarray(pa(sampled))[dec])
+    assert (np.asarray(with_search.action)[~dec] == G.SLEEP_ACTION).all()
