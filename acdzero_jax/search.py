@@ -199,7 +199,9 @@ def candidate_gumbel_policy(params, rng_key, root, recurrent_fn, num_simulations
     every simulation a new root child, the next best of ``prior + g`` -- candidate ``i`` is
     expanded by simulation ``i``, and no simulation goes deeper. Then the n children are evaluated
     in one batched ``recurrent_fn`` call and the tree mctx.search would build is written directly
-    (:func:`root_children_tree`; equal field by field, tested), instead of n sequential
+    (:func:`root_children_tree`; equal field by field, tested -- mctx ranks the unvisited children
+    by ``g + prior - max(prior)``, so two candidates whose ``prior + g`` agree to float rounding may
+    be taken in the other order), instead of n sequential
     simulations of small gathers, scatters and ``while`` loops. Any other batch runs mctx.search
     (a ``lax.cond`` on one flag for the whole batch; under ``vmap``, pass the vmapped axis's
     ``axis_name`` so that the flag is reduced over it and only one branch runs).
