@@ -81,6 +81,18 @@ def map_agents(networks: AgentNetworks, fn, params, views, *args):
     return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), small, big)
 
 
+def search_agents(networks: AgentNetworks, search, params, views, valid, keys, train: bool):
+    """``search`` (from ``search.make_search``) for every agent's ``[5, M, ...]`` views -> SearchOutput
+    fields ``[5, M, ...]``: the roots per group of agents (``map_agents``: compact graphs for the
+    one-subnet agents), then one search ``vmap``-ped over all 5 agents -- roots of both groups have
+    the same shapes, and one search instead of two halves the number of (small, overhead-bound)
+    tree operations per step. The vmap axis is named, so that the search takes its batch-wide
+    choices (``SearchConfig.batched_root_expansion``) once for all agents."""
+    roots = map_agents(networks, lambda p, o, v: root_outputs(networks, p, o, v), params, views, valid)
+    from_root = functools.partial(search.from_root, train=train, axis_name="agent")
+    return jax.vmap(from_root, axis_name="agent")(params, *roots, valid, keys)
+
+
 @chex.dataclass(frozen=True)
 class Decision:
     """What the agents did at one step, for a batch of environments (shapes [B, 5, ...])."""
@@ -186,14 +198,8 @@ class ACDZeroAgents:
                             lambda: self._search_first(params, views, valid, decision, keys, train, m))
 
     def _search_views(self, params, views, valid, keys, train: bool):
-        """Search for ``[5, M, ...]`` views: the roots per group of agents (``map_agents``: compact
-        graphs for the one-subnet agents), then one search ``vmap``-ped over all 5 agents -- roots of
-        both groups have the same shapes, and one search instead of two halves the number of
-        (small, overhead-bound) tree operations per step."""
-        run = make_search(self.networks, self.search_cfg)
-        roots = map_agents(self.networks, lambda p, o, v: root_outputs(self.networks, p, o, v), params, views, valid)
-        search = functools.partial(run.from_root, train=train, axis_name="agent")
-        return jax.vmap(search, axis_name="agent")(params, *roots, valid, keys)
+        return search_agents(self.networks, make_search(self.networks, self.search_cfg), params, views, valid,
+                             keys, train)
 
     def _search_all(self, params, views, valid, keys, train: bool):
         out = self._search_views(params, views, valid, keys, train)

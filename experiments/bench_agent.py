@@ -104,12 +104,11 @@ def encoder(representation: str, batch: int):
 
 def search(policy: str, batch: int, candidates: int = 0, batched_root_expansion: bool = True):
     import dataclasses
-    import functools
 
     import jax
 
-    from acdzero_jax.agent import map_agents
-    from acdzero_jax.search import SearchConfig, make_search, root_outputs
+    from acdzero_jax.agent import search_agents
+    from acdzero_jax.search import SearchConfig, make_search
 
     nets, params = _setup()
     views, valid, _ = _views(batch, "graph")
@@ -118,11 +117,8 @@ def search(policy: str, batch: int, candidates: int = 0, batched_root_expansion:
     keys = jax.random.split(jax.random.key(2), 5)
 
     @jax.jit
-    def all_agents(params, views, valid, keys):  # as in training (ACDZeroAgents._search_views):
-        # roots per group (compact graphs for agents 0..3), then one search vmapped over the agents
-        roots = map_agents(nets, lambda p, o, v: root_outputs(nets, p, o, v), params, views, valid)
-        search = functools.partial(run.from_root, train=True, axis_name="agent")
-        out = jax.vmap(search, axis_name="agent")(params, *roots, valid, keys)
+    def all_agents(params, views, valid, keys):  # as in training: compact graphs for agents 0..3
+        out = search_agents(nets, run, params, views, valid, keys, True)
         return out.action, out.action_weights
 
     first, med, _ = time_fn(all_agents, params, views, valid, keys, repeats=10)

@@ -205,8 +205,9 @@ def test_batched_root_expansion_falls_back_to_mctx_search():
 
     parents, values = jax.jit(jax.vmap(one, axis_name="agent"))(masks, keys)
     assert int(parents[1, 0, 1:].max()) > 0  # root 0 of the second batch goes below depth one ...
+    ref_tree = jax.jit(lambda m, k: ref(PARAMS, OBS, m, k, True).tree)
     for a in range(2):  # ... and each batch equals its own mctx search
-        r = jax.jit(lambda m, k: ref(PARAMS, OBS, m, k, True).tree)(masks[a], keys[a])
+        r = ref_tree(masks[a], keys[a])
         np.testing.assert_array_equal(np.asarray(parents[a]), np.asarray(r.parents))
         np.testing.assert_allclose(np.asarray(values[a]), np.asarray(r.node_values), rtol=1e-5, atol=1e-6)
 
