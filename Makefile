@@ -7,6 +7,9 @@ STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 PRESET ?= demo
 SEED   ?= 0
 OUT    ?= runs/$(PRESET)-seed$(SEED)
+# pytest worker processes for `make test` (pytest-xdist; 0 = one process). The suite is
+# compile-bound and XLA compiles a program on one core, so two workers keep both cores busy.
+TEST_WORKERS ?= 2
 
 .PHONY: venv train test test-slow test-parallel bench bench-full calibrate clean-venv
 
@@ -22,7 +25,7 @@ train: $(STAMP)
 	$(PY) -m experiments.cc4_train --preset $(PRESET) --seed $(SEED) --out $(OUT)
 
 test: $(STAMP)
-	PYTHONUNBUFFERED=1 $(PY) -m pytest -q --durations=15
+	PYTHONUNBUFFERED=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --durations=15
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -10,7 +10,8 @@ The watchdog: a test that runs longer than ``ACDZERO_TEST_TIMEOUT`` seconds (def
 off) makes the process print every thread's traceback (the test's own frame among them) to the terminal
 and exit with status 1, so a hang fails the run at once, showing where, instead of silently using up
 CI's time limit. Built on the standard library's ``faulthandler``, whose timer thread fires even while
-a compile holds the interpreter.
+a compile holds the interpreter. Under pytest-xdist (``make test`` runs two workers) the watchdog
+ends that worker: xdist reports the test as failed ("worker crashed") and the run exits with status 1.
 """
 import faulthandler
 import os
