@@ -238,8 +238,11 @@ def candidate_gumbel_policy(params, rng_key, root, recurrent_fn, num_simulations
     def shallow():
         # every simulation expands a new root child, the i-th best candidate (see the docstring):
         # evaluate the first n candidates in one batched call and write the tree mctx would build
-        out, nxt = jax.vmap(sub_recurrent_fn, in_axes=(None, None, 1, None), out_axes=1)(
-            (cand, net_params), rng_key, jnp.broadcast_to(jnp.arange(n), (cand.shape[0], n)), root.embedding)
+        # (one key per child, so that a stochastic recurrent_fn draws independently for each; the
+        # keys are not mctx's per-simulation keys, which only matters to such a recurrent_fn)
+        out, nxt = jax.vmap(sub_recurrent_fn, in_axes=(None, 0, 1, None), out_axes=1)(
+            (cand, net_params), jax.random.split(rng_key, n), jnp.broadcast_to(jnp.arange(n), (cand.shape[0], n)),
+            root.embedding)
         return root_children_tree(sub_root, out, nxt, cand_invalid, take(gumbel))
 
     if n > min(max_num_considered_actions, num_candidates) or not batched_root_expansion:
