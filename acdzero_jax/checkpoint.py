@@ -9,7 +9,9 @@ Layout of a run folder::
     learning_curve.png
 
 States are serialised with ``flax.serialization`` (msgpack); PRNG keys are stored as their raw
-key data.
+key data. Policies and states record the observation they were trained on (``obs_version``:
+``obs_graph.OBS_VERSION`` for graph networks, ``obs_flat.OBS_VERSION`` for flat ones; files from
+before the field existed are version 1) and refuse to load under another.
 """
 from __future__ import annotations
 
@@ -26,6 +28,26 @@ FORMAT = "acdzero-jax/1"
 
 class CheckpointError(RuntimeError):
     pass
+
+
+def obs_version(representation: str) -> dict:
+    """``{"observation": kind, "obs_version": n}`` of the observation a network reads."""
+    from acdzero_jax.envs.cc4 import obs_flat, obs_graph
+
+    if representation == "mlp":
+        return {"observation": "flat", "obs_version": obs_flat.OBS_VERSION}
+    return {"observation": "graph", "obs_version": obs_graph.OBS_VERSION}
+
+
+def _check_obs(where, saved: dict, expect: dict | None):
+    if not expect:
+        return
+    got = saved.get("obs_version", 1)
+    if got != expect["obs_version"]:
+        raise CheckpointError(
+            f"{where}: made for {expect['observation']} observation version {got}, but this code builds version "
+            f"{expect['obs_version']} (acdzero_jax/envs/cc4/obs_{expect['observation']}.py, OBS_VERSION); the network "
+            f"was trained on other inputs -- retrain it, or evaluate it with the code version that made it")
 
 
 def _keys_to_data(tree):
@@ -47,14 +69,16 @@ def save_state(run_dir: str | Path, runner, meta: dict):
     _atomic_write(d / "meta.json", json.dumps({"format": FORMAT, **meta}, indent=1).encode())
 
 
-def load_state(run_dir: str | Path, template):
-    """Restore a RunnerState into the structure of ``template`` (from ``init``)."""
+def load_state(run_dir: str | Path, template, obs: dict | None = None):
+    """Restore a RunnerState into the structure of ``template`` (from ``init``); ``obs``
+    (:func:`obs_version`) must match the observation the state was trained on."""
     d = Path(run_dir) / "checkpoint"
     if not (d / "state.msgpack").exists():
         raise CheckpointError(f"no checkpoint in {d} (expected state.msgpack and meta.json)")
     meta = json.loads((d / "meta.json").read_text())
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{d}: unknown checkpoint format {meta.get('format')!r} (expected {FORMAT})")
+    _check_obs(d, meta, obs)
     target = jax.device_get(_keys_to_data(template))
     try:
         state = serialization.from_bytes(target, (d / "state.msgpack").read_bytes())
@@ -79,8 +103,9 @@ def save_policy(run_dir: str | Path, params, info: dict):
     _atomic_write(d / "policy.json", json.dumps({"format": FORMAT, **info}, indent=1).encode())
 
 
-def load_policy(run_dir: str | Path, template_params, expect: dict | None = None):
-    """Load stacked agent parameters; ``expect`` (e.g. {"algo": ...}) must match policy.json."""
+def load_policy(run_dir: str | Path, template_params, expect: dict | None = None, obs: dict | None = None):
+    """Load stacked agent parameters; ``expect`` (e.g. {"algo": ...}) must match policy.json, and
+    ``obs`` (:func:`obs_version`) the observation it was trained on."""
     d = Path(run_dir)
     if not (d / "policy.msgpack").exists() or not (d / "policy.json").exists():
         raise CheckpointError(f"{d} is not a policy checkpoint (expected policy.msgpack and policy.json)")
@@ -90,6 +115,7 @@ def load_policy(run_dir: str | Path, template_params, expect: dict | None = None
     for k, v in (expect or {}).items():
         if info.get(k) != v:
             raise CheckpointError(f"{d}: policy {k} is {info.get(k)!r}, expected {v!r}")
+    _check_obs(d, info, obs)
     target = jax.device_get(template_params)
     try:
         params = serialization.from_bytes(target, (d / "policy.msgpack").read_bytes())

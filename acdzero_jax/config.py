@@ -43,6 +43,10 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 }
 TRAIN_PRESETS["cpu-fast"] = dataclasses.replace(TRAIN_PRESETS["cpu"], n_epochs=1, search_capacity=0.5,
                                                 search_overflow="defer", update_capacity=0.5, update_overflow="drop")
+# "cpu-long": the strong-defender issue's current best recipe (RESULTS.md, "Levers"): `cpu` with
+# the red-presence shaping potential (training only) for 10x the env-steps (~1 h on 2 cores alone;
+# the 30 % PPO warm-up is then 900k env-steps). Not yet at the issue's -400 target.
+TRAIN_PRESETS["cpu-long"] = dataclasses.replace(TRAIN_PRESETS["cpu"], red_shaping=1.0, total_env_steps=3_000_192)
 
 
 def _fields(obj) -> dict[str, Any]:

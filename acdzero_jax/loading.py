@@ -1,6 +1,7 @@
 """Turn a run folder (or a reference policy name) into an acting function for evaluation."""
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -31,6 +32,14 @@ def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None 
     distilled actor acts alone (the paper's deployment mode), sampling from its policy unless
     ``greedy``. DQN policies are always greedy.
     """
+    act, params, info = load_policy_fn(run_dir, search, expect_algo, greedy, search_explore)
+    return functools.partial(act, params), info
+
+
+def load_policy_fn(run_dir: str | Path, search: bool = False, expect_algo: str | None = None, greedy: bool = False,
+                   search_explore: bool = False):
+    """``(act(params, obs, key), params, info)``: :func:`load_act` with the parameters as an argument,
+    so one compiled evaluation serves every checkpoint of a configuration (e.g. a run's snapshots)."""
     cfg, meta = load_run_config(run_dir)
     if expect_algo and cfg.algo != expect_algo:
         raise ckpt.CheckpointError(f"{run_dir}: checkpoint is algo {cfg.algo!r}, expected {expect_algo!r}")
@@ -41,22 +50,22 @@ def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None 
 
         net = QNet(cfg.dqn.hidden)
         tmpl = jax.vmap(lambda k: net.init(k, jnp.zeros(FLAT_SIZE)))(jax.random.split(jax.random.key(0), 5))
-        params, info = ckpt.load_policy(run_dir, tmpl, expect={"algo": cfg.algo})
+        params, info = ckpt.load_policy(run_dir, tmpl, expect={"algo": cfg.algo}, obs=ckpt.obs_version("mlp"))
         if search:
             raise ValueError("--search needs an ACDZero checkpoint (this one is dqn_flat)")
-        return dqn_policy(cfg, params), {**info, "config": meta}
+        return (lambda p, obs, key: dqn_policy(cfg, p)(obs, key)), params, {**info, "config": meta}
     from acdzero_jax.agent import ACDZeroAgents
     from acdzero_jax.networks import make_networks
 
     nets = make_networks(cfg.net)
     tmpl = jax.vmap(nets.init)(jax.random.split(jax.random.key(0), 5))
-    params, info = ckpt.load_policy(run_dir, tmpl, expect={"algo": cfg.algo})
+    params, info = ckpt.load_policy(run_dir, tmpl, expect={"algo": cfg.algo}, obs=ckpt.obs_version(cfg.net.representation))
     if search and not cfg.uses_search:
         raise ValueError(f"--search needs an ACDZero checkpoint trained with search (this one: {cfg.algo} "
                          f"{cfg.ablate}); its dynamics model is not trained for planning")
     agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages)
 
-    def act(obs, key):
-        return agents.act(params, obs, key, search=search, greedy=greedy, search_explore=search_explore)
+    def act(p, obs, key):
+        return agents.act(p, obs, key, search=search, greedy=greedy, search_explore=search_explore)
 
-    return act, {**info, "config": meta}
+    return act, params, {**info, "config": meta}

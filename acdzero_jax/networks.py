@@ -188,7 +188,7 @@ def typed_inputs(graph):
     host_x = x[: L.n_host] * mask[: L.n_host, None]
     host_kind = jax.nn.one_hot(kind[: L.n_host], G.KIND_SIZES[G.T_HOST]) * mask[: L.n_host, None]
     pm = mask[L.port0:L.file0].reshape(L.n_host, G.PORTS_PER_HOST, 1)
-    ports = jnp.concatenate([pm, x[L.port0:L.file0, :5].reshape(L.n_host, G.PORTS_PER_HOST, 5) * pm], -1)
+    ports = jnp.concatenate([pm, x[L.port0:L.file0, :4].reshape(L.n_host, G.PORTS_PER_HOST, 4) * pm], -1)
     files = mask[L.file0:].reshape(L.n_host, G.FILES_PER_HOST)
     host_in = jnp.concatenate([host_kind, host_x, ports.reshape(L.n_host, -1), files], -1)
     sub_x = x[L.subnet0:L.port0]

@@ -29,7 +29,6 @@ in scaled units (``reward_scale`` x the team reward).
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -77,6 +76,18 @@ class TrainConfig:
     ent_coef: float = 0.03
     unroll_steps: int = 3
     reward_scale: float = 0.01
+    # Credit assignment: each agent is trained on ``team_credit`` x the team reward plus
+    # ``1 - team_credit`` x its own zone's share of it (the penalties of its subnets' greens and
+    # Impacts, and its own Restore costs; ``zone_reward``). 1.0 is the team reward alone. The
+    # deployed policy is unchanged (it never sees rewards); the official score is always the team's.
+    team_credit: float = 1.0
+    # Potential-based shaping from the simulator's true state, in training only (as a centralised
+    # critic would use it): each agent's potential is -red_shaping x (hosts of its zone holding red
+    # + hosts holding root red + hosts with a degraded service), and gamma * phi(s') - phi(s) is
+    # added to its credited reward.
+    # Telescoping over time, it leaves the optimal policy unchanged (Ng et al. 1999) but credits a
+    # Remove / Restore that clears red at once. 0 = off. The policy still sees only blue's view.
+    red_shaping: float = 0.0
     value_loss: str = "huber"  # huber (delta 1, in scaled units) | mse
     act_with: str = "search"  # search (the paper) | actor: the search only provides distillation targets
     warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
@@ -123,6 +134,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.act_with must be 'search' or 'actor', got {self.act_with!r}")
         if not 0.0 <= self.warmup < 1.0:
             raise ValueError(f"TrainConfig.warmup must be in [0, 1), got {self.warmup}")
+        if self.red_shaping < 0.0:
+            raise ValueError(f"TrainConfig.red_shaping must be >= 0, got {self.red_shaping}")
+        if not 0.0 <= self.team_credit <= 1.0:
+            raise ValueError(f"TrainConfig.team_credit must be in [0, 1], got {self.team_credit}")
         if self.value_loss not in ("huber", "mse"):
             raise ValueError(f"TrainConfig.value_loss must be 'huber' or 'mse', got {self.value_loss!r}")
 
@@ -161,9 +176,49 @@ class Transition(NamedTuple):
     logp: jax.Array  # f32[E, 5]: log pi_theta_old(action) at collection time
     pi: jax.Array  # f32[E, 5, A]: search policy
     value: jax.Array  # f32[E, 5]
-    reward: jax.Array  # f32[E]: team reward (raw)
+    reward: jax.Array  # f32[E, 5]: each agent's credited reward (raw units; TrainConfig.team_credit)
     done: jax.Array  # bool[E]: episode ended at this step
     deferred: jax.Array  # bool[E, 5]: idle but beyond the search capacity (waited a step)
+
+
+class Batch(NamedTuple):
+    """What ``collect`` hands to ``optimise`` (and a minibatch of it to the loss), agent-major.
+
+    ``obs`` is shared by the agents (``[T, E]`` from ``collect``, ``[M]`` in a minibatch) or, after
+    each agent's own samples were gathered, per agent (``[5, M]``). The per-agent fields carry a
+    leading agent axis (``[5, T, E, ...]`` / ``[5, M, ...]``; the loss sees one agent's, without it),
+    the unroll fields ``[5, K, T, E]`` / ``[5, K, M]``.
+    """
+
+    obs: BlueObservation
+    action: jax.Array  # int32: graph action taken
+    decision: jax.Array  # bool: the agent decided at this step (busy steps weigh 0 in every loss)
+    valid: jax.Array  # bool[..., A]: action mask
+    logp: jax.Array  # f32: log pi_theta_old(action) at collection time
+    pi: jax.Array  # f32[..., A]: search policy (distillation target)
+    advantage: jax.Array  # f32: normalised semi-MDP GAE advantage
+    target: jax.Array  # f32: value target (lambda-return)
+    unroll_action: jax.Array  # int32[K, ...]: action of chain decision k
+    unroll_reward: jax.Array  # f32[K, ...]: its reward target
+    unroll_value: jax.Array  # f32[K, ...]: value target of chain decision k + 1
+    unroll_valid: jax.Array  # bool[K, ...]: chain decision k + 1 exists
+    distill_scale: jax.Array  # f32[]: warm-up ramp of the distillation weight
+
+
+PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target")
+UNROLL_FIELDS = ("unroll_action", "unroll_reward", "unroll_value", "unroll_valid")
+
+
+def map_batch(b: Batch, obs=None, per_agent=None, unroll=None) -> Batch:
+    """``b`` with ``obs`` (applied to every observation leaf), ``per_agent`` and ``unroll`` (applied
+    to those fields) mapped; ``None`` leaves a group unchanged. ``distill_scale`` is never mapped."""
+    rep = {}
+    if obs is not None:
+        rep["obs"] = jax.tree.map(obs, b.obs)
+    for names, fn in ((PER_AGENT_FIELDS, per_agent), (UNROLL_FIELDS, unroll)):
+        if fn is not None:
+            rep.update({f: fn(getattr(b, f)) for f in names})
+    return b._replace(**rep)
 
 
 @struct.dataclass
@@ -179,19 +234,62 @@ class RunnerState:
 
 
 # ---------------------------------------------------------------------------------------------
+# Credit assignment
+# ---------------------------------------------------------------------------------------------
+_BLUE_ZONE = jnp.asarray(C.BLUE_ZONE, jnp.float32)  # [5, 9]
+
+
+def zone_reward(info) -> jax.Array:
+    """Each blue agent's share of the team reward ([..., 5] from a ``StepInfo`` with leading dims):
+    the green-failure and Impact penalties charged to its own subnets plus its own Restore cost.
+    The undefended subnets' penalties (contractor network, internet) go to no agent."""
+    by_subnet = info.reward_by_type.sum(-2)  # [..., 9]
+    return by_subnet @ _BLUE_ZONE.T + info.restore_cost_by_agent
+
+
+_HOST_AGENT = jnp.asarray(C.HOST_BLUE[:, None] == np.arange(C.N_BLUE)[None, :], jnp.float32)  # [H, 5]
+
+
+def red_potential(ts) -> jax.Array:
+    """Each agent's shaping potential (before the ``red_shaping`` weight) after the step that
+    produced timestep ``ts``: minus the count of its hosts holding red, plus those holding root
+    red, plus those with a degraded service ([..., 5]; a host can count 3 times); 0 after an
+    episode's last step (terminal) and at a reset."""
+    info = ts.extras
+    red = ((info.host_red_user | info.host_red_root).astype(jnp.float32) + info.host_red_root.astype(jnp.float32)
+           + info.host_degraded.astype(jnp.float32))
+    return jnp.where(ts.last()[..., None], 0.0, -(red @ _HOST_AGENT))
+
+
+def credited_reward(team, info, team_credit: float) -> jax.Array:
+    """``team_credit * team + (1 - team_credit) * zone_reward`` ([..., 5]; ``team`` [...])."""
+    team = jnp.broadcast_to(team[..., None], team.shape + (C.N_BLUE,))
+    if team_credit == 1.0:
+        return team
+    return team_credit * team + (1.0 - team_credit) * zone_reward(info)
+
+
+def explained_variance(pred, target, w):
+    """1 - Var[target - pred] / Var[target] over the samples weighted by ``w`` (decision points)."""
+    n = jnp.maximum(w.sum(), 1.0)
+    var = lambda x: ((x - (x * w).sum() / n) ** 2 * w).sum() / n  # noqa: E731
+    return 1.0 - var(target - pred) / jnp.maximum(var(target), 1e-8)
+
+
+# ---------------------------------------------------------------------------------------------
 # Returns over decision points
 # ---------------------------------------------------------------------------------------------
 def semi_mdp_gae(reward, done, decision, value, last_value, gamma, lam):
     """Per-agent semi-MDP GAE over decision points.
 
-    ``reward`` [T, E] (scaled), ``done`` [T, E], ``decision`` / ``value`` [T, E, 5], ``last_value``
+    ``reward`` [T, E] or per agent [T, E, 5] (scaled), ``done`` [T, E], ``decision`` / ``value`` [T, E, 5], ``last_value``
     [E, 5]. Returns ``(advantage, target, option_reward, next_decision)``, each [T, E, 5]:
     at a decision ``t``, ``option_reward`` is the discounted reward until the agent's next decision
     (``G_t``) and ``next_decision`` the index of that decision (``T`` if outside the rollout or
     after the episode's end).
     """
     T = reward.shape[0]
-    r = jnp.broadcast_to(reward[..., None], decision.shape)
+    r = jnp.broadcast_to(reward[..., None] if reward.ndim == 2 else reward, decision.shape)
     d = jnp.broadcast_to(done[..., None], decision.shape)
 
     def step(carry, x):
@@ -261,10 +359,10 @@ def distill_kl(pi, logp_all, w):
 
 
 def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
-    """``loss_fn(params, agent, minibatch) -> (loss, info)`` for one agent (vmapped by the update).
+    """``loss_fn(params, agent, mb) -> (loss, info)`` for one agent (vmapped by the update).
 
-    ``minibatch`` = (obs [M], action, decision, valid, logp_old, pi, advantage, value target,
-    unroll actions / rewards / values / valid [K, M], distillation weight scale []) -- see ``update``.
+    ``mb`` is a :class:`Batch` of that agent: observations ``[M]``, per-agent fields ``[M, ...]``,
+    unroll fields ``[K, M]``.
     """
     K = cfg.unroll_steps
 
@@ -277,8 +375,10 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
     def err(x):
         return optax.huber_loss(x, delta=1.0) if cfg.value_loss == "huber" else 0.5 * x ** 2
 
-    def loss_fn(params, agent, mb):
-        obs, a, dec, valid, logp_b, pi, adv, tgt, u_act, u_rew, u_val, u_ok, distill_scale = mb
+    def loss_fn(params, agent, mb: Batch):
+        obs, a, dec, valid, logp_b, pi, adv, tgt = (mb.obs, mb.action, mb.decision, mb.valid, mb.logp, mb.pi,
+                                                    mb.advantage, mb.target)
+        u_act, u_rew, u_val, u_ok = mb.unroll_action, mb.unroll_reward, mb.unroll_value, mb.unroll_valid
         views = jax.vmap(view, in_axes=(0, None))(obs, agent)
         root = jax.vmap(nets.represent, in_axes=(None, 0))(params, views)
         logits, value = jax.vmap(nets.predict, in_axes=(None, 0, 0))(params, root.latent, root.keys)
@@ -301,7 +401,7 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
             l_r = l_r + (err(r_pred - u_rew[k]) * wk_r).sum() / n
             l_vk = l_vk + (err(v_pred - u_val[k]) * w * u_ok[k]).sum() / n
         l_value = (l_v + l_vk + l_r) / (1 + K)
-        loss = l_ppo + distill_scale * cfg.distill_coef * l_kl + cfg.value_coef * l_value - cfg.ent_coef * entropy
+        loss = l_ppo + mb.distill_scale * cfg.distill_coef * l_kl + cfg.value_coef * l_value - cfg.ent_coef * entropy
         ratio = jnp.exp(logp - logp_b)
         clipped = (jnp.abs(ratio - 1) > cfg.clip_eps).astype(jnp.float32)
         return loss, {"loss": loss, "ppo": l_ppo, "kl_distill": l_kl, "value": l_v, "value_unroll": l_vk,
@@ -356,13 +456,17 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         obs = ts.observation
         d = agents.decide(params, obs, k_act, search=cfg.uses_search, train=True, act_with_search=act_search)
         env_state, ts2 = vec.step(env_state, d.flat_actions, d.messages, k_env)
+        reward = credited_reward(ts2.reward, ts2.extras, cfg.team_credit)
+        if cfg.red_shaping:  # ts: the previous step's timestep (its potential is 0 after a reset)
+            reward = reward + cfg.red_shaping * (cfg.gamma * red_potential(ts2) - red_potential(ts))
         scored = obs.t < C.SCORED_STEPS
         ep_score = ep_score + jnp.where(scored, ts2.reward, 0.0)
         done = ts2.last()
         done_scores = (done_scores[0] + jnp.where(done, ep_score, 0.0).sum(), done_scores[1] + done.sum())
         ep_score = jnp.where(done, 0.0, ep_score)
         tr = Transition(obs=obs, action=d.action, decision=d.decision, valid=d.valid, logp=d.behaviour_logp,
-                        pi=d.search_policy, value=d.value, reward=ts2.reward, done=done,
+                        pi=d.search_policy, value=d.value,
+                        reward=reward, done=done,
                         deferred=d.deferred)
         return (params, env_state, ts2, ep_score, done_scores, act_search), tr
 
@@ -380,20 +484,20 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     split = nets.compact_graphs and nets.observation == "graph"
     loss_compact = make_loss_fn(cfg, nets, compact=True) if split else None
 
-    def grad_fn(params, minibatch, shared_obs: bool = True):
+    def grad_fn(params, minibatch: Batch, shared_obs: bool = True):
         """Per-agent gradients and infos (leading agent axis) of ``loss_fn`` on a minibatch whose
         observations are shared by the agents (``[M]``) or their own (``[5, M]``)."""
-        axes = (0, 0, (None if shared_obs else 0,) + (0,) * 11 + (None,))
+        batch_axes = Batch(obs=None if shared_obs else 0, **{f: 0 for f in PER_AGENT_FIELDS + UNROLL_FIELDS},
+                           distill_scale=None)
         agents = jnp.arange(C.N_BLUE)
-        grad = lambda f: jax.vmap(jax.grad(f, has_aux=True), in_axes=axes)  # noqa: E731
+        grad = lambda f: jax.vmap(jax.grad(f, has_aux=True), in_axes=(0, 0, batch_axes))  # noqa: E731
         if not split:
             return grad(loss_fn)(params, agents, minibatch)
 
         def part(sl):
-            cut = functools.partial(jax.tree.map, lambda x: x[sl])
-            mb = tuple(x if (i == 0 and shared_obs) or i == len(minibatch) - 1 else cut(x)
-                       for i, x in enumerate(minibatch))
-            return cut(params), agents[sl], mb
+            cut = lambda x: x[sl]  # noqa: E731
+            mb = map_batch(minibatch, obs=None if shared_obs else cut, per_agent=cut, unroll=cut)
+            return jax.tree.map(cut, params), agents[sl], mb
 
         n = len(G.COMPACT_AGENTS)
         small, big = grad(loss_compact)(*part(slice(0, n))), grad(loss_fn)(*part(slice(n, None)))
@@ -406,24 +510,24 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     mb_size = n_samples // cfg.n_minibatches
     mb_capacity = capacity_count(cfg.update_capacity, mb_size)
 
-    def take_samples(obs, per_agent, unroll, idx):
-        """Each agent's samples ``idx`` [5, M'] of ``obs`` [N] (shared), ``per_agent`` fields
-        [5, N, ...] and ``unroll`` fields [5, K, N] -> per-agent observations [5, M'] and fields."""
-        pa = [jnp.take_along_axis(x, idx.reshape(idx.shape + (1,) * (x.ndim - 2)), axis=1) for x in per_agent]
-        ur = [jnp.take_along_axis(x, idx[:, None, :], axis=2) for x in unroll]
-        return (jax.tree.map(lambda x: x[idx], obs), *pa, *ur)
+    def take_samples(b: Batch, idx) -> Batch:
+        """Each agent's samples ``idx`` [5, M'] of a batch with shared observations [N], per-agent
+        fields [5, N, ...] and unroll fields [5, K, N] -> per-agent observations [5, M']."""
+        return map_batch(
+            b, obs=lambda x: x[idx],
+            per_agent=lambda x: jnp.take_along_axis(x, idx.reshape(idx.shape + (1,) * (x.ndim - 2)), axis=1),
+            unroll=lambda x: jnp.take_along_axis(x, idx[:, None, :], axis=2))
 
-    def minibatch_grads(params, mb):
+    def minibatch_grads(params, mb: Batch):
         """``grad_fn`` of a minibatch with shared observations; with ``update_overflow="full"`` and a
         capacity below 1, on each agent's decision points only unless some agent overflows."""
         if mb_capacity >= mb_size or cfg.update_overflow != "full":
             return grad_fn(params, mb)
-        dec = mb[2]  # [5, M]
+        dec = mb.decision  # [5, M]
 
         def decisions_only():
             idx = decisions_first(dec, mb_capacity)  # [5, capacity]
-            sub = take_samples(mb[0], mb[1:8], mb[8:12], idx)
-            return grad_fn(params, (*sub, mb[12]), shared_obs=False)
+            return grad_fn(params, take_samples(mb, idx), shared_obs=False)
 
         full = (dec.sum(1) > mb_capacity).any()
         grads, info = jax.lax.cond(full, lambda: grad_fn(params, mb), decisions_only)
@@ -455,12 +559,16 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         # per-agent fields: [5, T, E, ...]; shared observations [T, E]
         pa = lambda x: jnp.moveaxis(x, 2, 0)  # noqa: E731  [T, E, 5, ...] -> [5, T, E, ...]
         pk = lambda x: jnp.moveaxis(x, 3, 0)  # noqa: E731  [K, T, E, 5] -> [5, K, T, E]
-        batch = (traj.obs, pa(traj.action), pa(dec), pa(traj.valid), pa(traj.logp), pa(traj.pi), pa(adv_n),
-                 pa(tgt), pk(u_act), pk(u_rew), pk(u_val), pk(u_ok), ramp)
+        batch = Batch(obs=traj.obs, action=pa(traj.action), decision=pa(dec), valid=pa(traj.valid),
+                      logp=pa(traj.logp), pi=pa(traj.pi), advantage=pa(adv_n), target=pa(tgt),
+                      unroll_action=pk(u_act), unroll_reward=pk(u_rew), unroll_value=pk(u_val),
+                      unroll_valid=pk(u_ok), distill_scale=ramp)
         stats = {"episodes": n_done, "score_sum": score_sum, "decisions": dec.sum(), "decision_frac": w.mean(),
                  "deferred_frac": traj.deferred.mean(),
                  "search_full_frac": search_full_frac(dec),
-                 "mean_reward": traj.reward.mean(), "value_mean": (traj.value * w).sum() / jnp.maximum(w.sum(), 1)}
+                 "value_ev": explained_variance(traj.value, tgt, w),
+                 "mean_reward": traj.reward.mean(),  # per agent-step, credited
+                 "value_mean": (traj.value * w).sum() / jnp.maximum(w.sum(), 1)}
         runner = runner.replace(env_state=env_state, timestep=ts, key=key, env_steps=runner.env_steps + T * E,
                                 ep_score=ep_score)
         return runner, batch, stats
@@ -473,36 +581,33 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         info["grad_norm"] = jax.vmap(optax.tree.norm)(grads)
         return (params, opt_state), info
 
-    def optimise(params, opt_state, batch, key):
+    def optimise(params, opt_state, batch: Batch, key):
         """``n_epochs`` x ``n_minibatches`` optax steps on a batch (see ``TrainConfig.update_capacity``)."""
-        data, ramp = batch[:-1], batch[-1]
         if m_update < n_samples and cfg.update_overflow == "drop":
-            return optimise_compacted(params, opt_state, data, ramp, key)
+            return optimise_compacted(params, opt_state, batch, key)
 
         def epoch(carry, key):
             perm = jax.random.permutation(key, E).reshape(cfg.n_minibatches, -1)
 
             def minibatch(carry, idx):
-                obs = jax.tree.map(lambda x: jnp.take(x, idx, axis=1), data[0])
-                obs = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), obs)
-                # [5, T, Emb, ...] -> [5, M, ...]; unroll fields [5, K, T, Emb] -> [5, K, M]
-                per_agent = [jnp.take(x, idx, axis=2) for x in data[1:8]]
-                per_agent = [x.reshape(x.shape[:1] + (-1,) + x.shape[3:]) for x in per_agent]
-                unroll = [jnp.take(x, idx, axis=3) for x in data[8:]]
-                unroll = [x.reshape(x.shape[:2] + (-1,)) for x in unroll]
-                return sgd_step(carry, minibatch_grads(carry[0], (obs, *per_agent, *unroll, ramp)))
+                # environments idx: obs [T, E] -> [M]; per-agent [5, T, E, ...] -> [5, M, ...];
+                # unroll [5, K, T, E] -> [5, K, M]
+                mb = map_batch(batch, obs=lambda x: jnp.take(x, idx, axis=1).reshape((-1,) + x.shape[2:]),
+                               per_agent=lambda x: jnp.take(x, idx, axis=2).reshape(x.shape[:1] + (-1,) + x.shape[3:]),
+                               unroll=lambda x: jnp.take(x, idx, axis=3).reshape(x.shape[:2] + (-1,)))
+                return sgd_step(carry, minibatch_grads(carry[0], mb))
 
             return jax.lax.scan(minibatch, carry, perm)
 
         (params, opt_state), infos = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, cfg.n_epochs))
         return params, opt_state, jax.tree.map(lambda x: x.mean(), infos)
 
-    def optimise_compacted(params, opt_state, data, ramp, key):
+    def optimise_compacted(params, opt_state, batch: Batch, key):
         """Minibatches of each agent's own samples, decision points first (``update_capacity`` < 1)."""
-        obs = jax.tree.map(lambda x: x.reshape((n_samples,) + x.shape[2:]), data[0])  # [N, ...]
-        per_agent = [x.reshape((C.N_BLUE, n_samples) + x.shape[3:]) for x in data[1:8]]  # [5, N, ...]
-        unroll = [x.reshape(x.shape[:2] + (n_samples,)) for x in data[8:]]  # [5, K, N]
-        dec = per_agent[1]
+        flat = map_batch(batch, obs=lambda x: x.reshape((n_samples,) + x.shape[2:]),  # [N, ...]
+                         per_agent=lambda x: x.reshape((C.N_BLUE, n_samples) + x.shape[3:]),  # [5, N, ...]
+                         unroll=lambda x: x.reshape(x.shape[:2] + (n_samples,)))  # [5, K, N]
+        dec = flat.decision
 
         def epoch(carry, key):
             u = jax.random.uniform(key, dec.shape)
@@ -511,8 +616,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
             mbs = order.reshape(C.N_BLUE, -1, cfg.n_minibatches).transpose(2, 0, 1)  # [n_mb, 5, M]
 
             def minibatch(carry, idx):
-                mb = (*take_samples(obs, per_agent, unroll, idx), ramp)
-                return sgd_step(carry, grad_fn(carry[0], mb, shared_obs=False))
+                return sgd_step(carry, grad_fn(carry[0], take_samples(flat, idx), shared_obs=False))
 
             return jax.lax.scan(minibatch, carry, mbs)
 

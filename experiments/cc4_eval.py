@@ -3,6 +3,7 @@
     python -m experiments.cc4_eval --checkpoint results/checkpoints/cpu-seed0 --episodes 100 --out eval.json
     python -m experiments.cc4_eval --checkpoint DIR --search          # MCTS at temperature 0.1
     python -m experiments.cc4_eval --policy sleep --episodes 100      # reference policies
+    python -m experiments.cc4_eval --checkpoint DIR --blind           # the same policy without its alerts
     python -m experiments.cc4_eval --env cyborg --checkpoint DIR --episodes 10   # on the original CybORG
 
 Reports mean, std, standard error, min/max of the score (sum of the first 498 step rewards per
@@ -19,18 +20,22 @@ from pathlib import Path
 
 import numpy as np
 
+from acdzero_jax.envs.cc4.policies import POLICIES as POLICY_NAMES
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="run folder with config.json and policy.msgpack")
-    src.add_argument("--policy", choices=["sleep", "random", "random_unmasked"], help="a reference policy")
+    src.add_argument("--policy", choices=sorted(POLICY_NAMES), help="a reference policy")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--search", action="store_true", help="act with MCTS (temperature 0.1) instead of the actor")
     p.add_argument("--search-explore", action="store_true",
                    help="with --search: search as in training (root noise / Gumbel noise, temperature 1), sampling")
     p.add_argument("--greedy", action="store_true", help="the actor takes its argmax instead of sampling")
+    p.add_argument("--blind", action="store_true",
+                   help="blind the policy: no event bits, no alert memory, no messages (rollout.blind_observation)")
     p.add_argument("--red", choices=["fsm"], default="fsm", help="red agents (the FiniteStateRedAgent)")
     p.add_argument("--env", choices=["jax", "cyborg"], default="jax", help="simulator to evaluate on")
     p.add_argument("--batch", type=int, default=50, help="episodes in parallel per chunk (jax)")
@@ -39,19 +44,23 @@ def parse_args(argv=None):
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error("--episodes must be >= 1")
+    if a.blind and a.env != "jax":
+        p.error("--blind runs on the embedded simulator only (--env jax)")
     if a.search_explore and not a.search:
         p.error("--search-explore needs --search")
     return a
 
 
-def evaluate_jax(act, episodes: int, seed: int, batch: int) -> dict:
+def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=None) -> dict:
+    """Official-protocol report of ``act(obs, key)`` (or ``act(params, obs, key)`` with ``params``;
+    ``runner``: a compiled ``rollout.episode_runner`` to reuse)."""
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4.rollout import run_episodes_chunked
     from acdzero_jax.evaluation import breakdown_dict, collect_for_metrics, metrics_from, score_stats
 
     t0 = time.time()
     chunks = run_episodes_chunked(CC4Env(), act, seed, episodes, batch, collect=collect_for_metrics,
-                                  log=lambda m: print(m, flush=True))
+                                  log=lambda m: print(m, flush=True), params=params, runner=runner)
     cat = lambda f: np.concatenate([f(c) for c in chunks])  # noqa: E731
     collected = {key: cat(lambda c: c.collected[key]) for key in chunks[0].collected}
     report = score_stats(cat(lambda c: c.score))
@@ -100,6 +109,10 @@ def main(argv=None):
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.blind:
+        from acdzero_jax.envs.cc4.rollout import blinded
+
+        act, title = blinded(act), title + " [blinded]"
     print(f"evaluating {title} on {args.env} for {args.episodes} episodes (seed {args.seed})", flush=True)
     if args.env == "cyborg":
         from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable, evaluate_cyborg
@@ -112,7 +125,7 @@ def main(argv=None):
     else:
         report = evaluate_jax(act, args.episodes, args.seed, args.batch)
     report.update({"env": args.env, "seed": args.seed, "search": args.search,
-                   "search_explore": args.search_explore, "greedy": args.greedy, "red": args.red,
+                   "search_explore": args.search_explore, "greedy": args.greedy, "blind": args.blind, "red": args.red,
                    "source": args.checkpoint or f"policy:{args.policy}",
                    "algo": info.get("algo", args.policy), "ablate": info.get("ablate", ""),
                    "command": "python -m experiments.cc4_eval " + " ".join(sys.argv[1:] if argv is None else argv)})

@@ -9,7 +9,13 @@ Writes into ``--out``: ``config.json``, ``metrics.jsonl`` (one line per update),
 (``checkpoint/``, every ``--checkpoint-every`` updates and at the end), ``policy.msgpack`` for
 ``experiments.cc4_eval`` and ``learning_curve.png``. ``--resume`` restores the full training state
 (parameters, optimiser, environments, PRNG key) and continues with results identical to an
-uninterrupted run.
+uninterrupted run. ``--snapshot-every N`` also keeps the policy every N updates in
+``snapshots/uNNNNNN/`` (each a run folder that ``cc4_eval --checkpoint`` and
+``experiments.time_to_score`` read; ``policy.json`` records its env-steps and training seconds).
+
+A non-finite loss, gradient norm or parameter stops the run at once with exit status 3 and a
+message naming the update and the offending metric; nothing from that update is saved, so the last
+checkpoint is the last good state (``--resume`` continues from it).
 """
 from __future__ import annotations
 
@@ -39,6 +45,8 @@ def parse_args(argv=None):
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set lr=1e-3 --set net.hidden=64 (repeatable)")
     p.add_argument("--checkpoint-every", type=int, default=20, help="updates between checkpoints")
+    p.add_argument("--snapshot-every", type=int, default=0,
+                   help="keep the policy every N updates in snapshots/ (0 = off)")
     p.add_argument("--devices", type=int, default=None,
                    help="data parallel: shard the environments over N devices (0 = all, default 1)")
     p.add_argument("--coordinator", default=None, help="multi-host: jax.distributed coordinator host:port")
@@ -137,6 +145,7 @@ class Logger:
         self.f.flush()
         post = {"steps": row["env_steps"], "eps": row["episodes_total"],
                 "score": "-" if math.isnan(row["score"]) else f"{row['score']:.0f}",
+                **({"ent": f"{row['entropy']:.2f}"} if "entropy" in row else {}),
                 "sps": f"{row['env_steps_per_s']:.0f}", "dps": f"{row['decisions_per_s']:.0f}"}
         if self.bar is not None:
             self.bar.set_postfix(post, refresh=False)
@@ -166,13 +175,14 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     from acdzero_jax.train import gather, jit_sharded, place
 
     init_j, update_j, shardings = jit_sharded(init, update, cfg.n_envs, cfg.devices)
+    run_obs = ckpt.obs_version("mlp" if cfg.algo == "dqn_flat" else cfg.net.representation)
     seed = meta_cfg["seed"]
     runner = init_j(jax.random.key(seed))
     episodes_total, start = 0, 0
     main_process = jax.process_index() == 0
     if args.resume:
         try:
-            restored, meta = ckpt.load_state(out, gather(runner))
+            restored, meta = ckpt.load_state(out, gather(runner), obs=run_obs)
         except ckpt.CheckpointError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
@@ -186,7 +196,11 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     print(f"training {cfg.algo}{'/' + cfg.ablate if cfg.ablate else ''} ({what}) for {n_updates} updates x "
           f"{cfg.steps_per_update} env-steps -> {out}", flush=True)
     log = Logger(out, start, n_updates, progress=not args.no_progress) if main_process else None
+    all_finite = jax.jit(lambda p: jax.tree.reduce(lambda a, x: a & jax.numpy.isfinite(x).all(), p, True))
+    train_seconds = sum(json.loads(l)["seconds"] for l in (out / "metrics.jsonl").read_text().splitlines()
+                        if l.strip()) if main_process else 0.0
     t_start = time.time()
+    last_saved = start
     compile_s = None
     u = start
     try:
@@ -195,8 +209,17 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
             runner, m = update_j(runner)
             m = jax.device_get(m)
             dt = time.time() - t0
+            train_seconds += dt
             if compile_s is None:
                 compile_s = dt
+            bad = sorted(k for k in ("loss", "ppo", "value", "grad_norm", "entropy", "kl_distill")
+                         if k in m and not np.isfinite(np.asarray(m[k])).all())
+            if bad or not bool(all_finite(runner.params)):
+                what = f"metric(s) {', '.join(bad)}" if bad else "the parameters"
+                print(f"error: non-finite {what} at update {u + 1}; stopping without saving this update. "
+                      f"The last checkpoint ({out / 'checkpoint'}, update {last_saved}) is the last good state: lower lr or change the configuration, then --resume.",
+                      file=sys.stderr, flush=True)
+                return 3
             episodes_total += int(m["episodes"])
             row = {"update": u + 1, "env_steps": int(runner.env_steps), "episodes": int(m["episodes"]),
                    "episodes_total": episodes_total,
@@ -205,11 +228,14 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
                    "seconds": dt, **{k: float(v) for k, v in m.items() if k not in ("episodes", "score_sum")}}
             if main_process:
                 log.log(row)
+            if main_process and args.snapshot_every and (u + 1) % args.snapshot_every == 0:
+                save_snapshot(out, gather(runner.params), cfg, u + 1, int(runner.env_steps), train_seconds, run_obs)
             if (u + 1) % args.checkpoint_every == 0 or u + 1 == n_updates:
                 state = gather(runner)
                 if main_process:
                     ckpt.save_state(out, state, {"update": u + 1, "env_steps": int(runner.env_steps),
-                                                 "episodes_total": episodes_total})
+                                                 "episodes_total": episodes_total, **run_obs})
+                last_saved = u + 1
     finally:
         if log is not None:
             log.close()
@@ -217,13 +243,26 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
 
     if not main_process:
         return 0
-    ckpt.save_policy(out, gather(runner.params), {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg),
+    ckpt.save_policy(out, gather(runner.params), {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg), **run_obs,
                                                  "update": u + 1, "env_steps": int(runner.env_steps)})
     png = plot_learning_curve(out)
     wall = time.time() - t_start
     print(f"done: {n_updates - start} updates in {wall:.0f}s (first update incl. compilation {compile_s or 0:.1f}s)")
     print(f"run folder: {out}  (config.json, metrics.jsonl, checkpoint/, policy.msgpack{', ' + png.name if png else ''})")
     return 0
+
+
+def save_snapshot(out: Path, params, cfg, update: int, env_steps: int, train_seconds: float, obs: dict) -> Path:
+    """The policy after ``update`` as a small run folder ``out/snapshots/uNNNNNN``."""
+    from acdzero_jax import checkpoint as ckpt
+    from acdzero_jax.config import to_dict
+
+    d = out / "snapshots" / f"u{update:06d}"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "config.json").write_text((out / "config.json").read_text())
+    ckpt.save_policy(d, params, {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg), **obs, "update": update,
+                                 "env_steps": env_steps, "train_seconds": train_seconds})
+    return d
 
 
 def plot_learning_curve(out: Path):

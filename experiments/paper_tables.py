@@ -1,15 +1,20 @@
 """The paper's result tables and learning curves, from finished run folders.
 
-    python -m experiments.paper_tables [--runs results/runs] [--out results]
+    python -m experiments.paper_tables [--runs results/runs] [--reference results/reference] [--out results]
 
 Reads every ``RUNS/<name>-s<seed>/`` that has an ``eval.json`` (written by ``experiments.cc4_eval``
-through ``experiments.run_suite``) and writes
+through ``experiments.run_suite``), and the reference policies' evaluations
+``REFERENCE/<policy>.json`` (``cc4_eval --policy NAME --seed 12345 --episodes 100``: Sleep, the
+observation-blind floor every trained defender must clear, the alert heuristic), and writes
 
 * ``OUT/table_main.md``     -- reward (mean over seeds of each seed's 100-episode mean, +- the std
   over seeds; with one seed, +- the std over its episodes) and the interpretable metrics for
   DQN-flat, PPO-flat, GCN (graph PPO) and ACDZero, next to the paper's reported reward;
 * ``OUT/table_ablation.md`` -- the same for the ablations (no MCTS, no distillation, no Dirichlet
   noise, fixed c1) on MuZero-search runs, and the Gumbel-search runs at the full budget;
+* ``OUT/table_levers.md`` -- the strong-defender levers (``LEVERS/<name>-s<seed>/``: one run per
+  changed setting, evaluated on the validation eval seed 777 by ``cc4_eval --out
+  eval_val777.json``; each row names the exact command that trained it);
 * ``OUT/learning_curves.png`` and ``OUT/tables.json`` (every number in the tables).
 
 Nothing here is typed in by hand except the paper's own figures (``PAPER``), labelled as such.
@@ -46,6 +51,9 @@ ABLATION_ROWS = [
 METRICS = [("clean_hosts", "clean hosts", ".3f"), ("non_escalated", "non-escalated", ".3f"),
            ("recovery_precision", "recovery precision", ".3f"), ("mean_ttr", "mean TTR", ".1f"),
            ("impact_count", "impacts/ep", ".2f"), ("recovery_error", "recovery error %", ".1f")]
+REFERENCE_ROWS = [("sleep", "Sleep (reference policy)"),
+                  ("blind_recover", "Blind Remove/Restore (reference floor: reads no alert)"),
+                  ("alert_restore", "Alert -> Restore heuristic (reference policy)")]
 _RUN = re.compile(r"^(?P<group>.+)-s(?P<seed>\d+)$")
 
 
@@ -78,11 +86,36 @@ def summarise(entries) -> dict:
             "train_env_steps": steps}
 
 
-def table(rows, found, paper: bool) -> tuple[str, list]:
+def collect_reference(folder: Path) -> dict:
+    """``{policy: eval_dict}`` of the reference policies evaluated into ``folder``."""
+    if not folder.is_dir():
+        return {}
+    return {name: json.loads((folder / f"{name}.json").read_text()) for name, _ in REFERENCE_ROWS
+            if (folder / f"{name}.json").exists()}
+
+
+def reference_lines(reference: dict, n_cols: int, paper: bool) -> tuple[list[str], list]:
+    lines, out = [], []
+    for name, label in REFERENCE_ROWS:
+        if name not in reference:
+            continue
+        e = reference[name]
+        cells = [label, f"{e['score_mean']:.1f} +- {e['score_std']:.1f}", "-", "0"] + ([""] if paper else [])
+        cells += [format(e["metrics"][k], fmt) for k, _, fmt in METRICS]
+        assert len(cells) == n_cols
+        lines.append("| " + " | ".join(cells) + " |")
+        out.append({"group": f"reference:{name}", "label": label, "score": e["score_mean"], "spread": e["score_std"],
+                    "spread_kind": "std over episodes", "episodes": e["episodes"], "eval_seed": e.get("seed"),
+                    "metrics": {k: e["metrics"][k] for k, _, _ in METRICS}})
+    return lines, out
+
+
+def table(rows, found, paper: bool, reference: dict | None = None) -> tuple[str, list]:
     head = (["agent", "reward (ours)", "seeds", "env-steps"] + (["reward (paper)"] if paper else [])
             + [h for _, h, _ in METRICS])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    out = []
+    ref_lines, out = reference_lines(reference or {}, len(head), paper)
+    lines += ref_lines
     for group, f, label in rows:
         if (group, f) not in found:
             lines.append("| " + " | ".join([label, "not run"] + [""] * (len(head) - 2)) + " |")
@@ -97,6 +130,33 @@ def table(rows, found, paper: bool) -> tuple[str, list]:
         cells += [format(s["metrics"][k], fmt) for k, _, fmt in METRICS]
         lines.append("| " + " | ".join(cells) + " |")
         out.append({"group": group, "eval": f, "label": label, **s})
+    return "\n".join(lines), out
+
+
+LEVER_EVAL = "eval_val777.json"
+
+
+def lever_table(folder: Path) -> tuple[str, list]:
+    """One row per run folder under ``folder`` with a validation evaluation (``LEVER_EVAL``)."""
+    head = ["run", "trained with", "obs version", "env-steps", "score (val seed 777)", "clean hosts",
+            "restore cost", "ASF", "LWF", "RIA"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out = []
+    for d in sorted(p for p in folder.iterdir() if (p / LEVER_EVAL).exists()) if folder.is_dir() else []:
+        e = json.loads((d / LEVER_EVAL).read_text())
+        cfg = json.loads((d / "config.json").read_text())
+        pol = json.loads((d / "policy.json").read_text()) if (d / "policy.json").exists() else {}
+        cmd = cfg.get("command", "").replace("python -m experiments.cc4_train ", "")
+        cmd = " ".join(w for w in cmd.split() if not w.startswith(("/", "runs/", "results/")))
+        b = e["breakdown"]["by_type"]
+        row = {"run": d.name, "command": cmd, "obs_version": pol.get("obs_version", 1), "env_steps": pol.get("env_steps"),
+               "score": e["score_mean"], "score_se": e["score_se"], "episodes": e["episodes"], "eval_seed": e["seed"],
+               "clean_hosts": e["metrics"]["clean_hosts"], "restore_cost": e["breakdown"]["restore_cost"], **b}
+        lines.append("| " + " | ".join([d.name, f"`{cmd}`", str(row["obs_version"]), f"{row['env_steps']:,}",
+                                        f"{row['score']:.1f} +- {row['score_se']:.1f} (se, {row['episodes']} ep.)",
+                                        f"{row['clean_hosts']:.3f}", f"{row['restore_cost']:.0f}", f"{b['ASF']:.0f}",
+                                        f"{b['LWF']:.0f}", f"{b['RIA']:.0f}"]) + " |")
+        out.append(row)
     return "\n".join(lines), out
 
 
@@ -132,6 +192,9 @@ def plot_curves(runs: Path, path: Path, groups: list[str]):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", default="results/runs")
+    p.add_argument("--reference", default="results/reference",
+                   help="folder of reference-policy evaluations (<policy>.json)")
+    p.add_argument("--levers", default="results/levers", help="folder of lever runs (eval_val777.json each)")
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
     runs, out = Path(a.runs), Path(a.out)
@@ -145,14 +208,22 @@ def main(argv=None):
         return 2
     out.mkdir(parents=True, exist_ok=True)
     note = ("Rewards: mean over seeds of each seed's 100-episode mean (official protocol, eval seed 12345), "
-            "+- std over seeds (over episodes when there is one seed). Metrics: mean over seeds. "
+            "+- std over seeds (over episodes when there is one seed, and for the reference policies, which "
+            "are not trained). Metrics: mean over seeds. "
             f"Made by `python -m experiments.paper_tables --runs {runs}`.")
-    main_md, main_rows = table(MAIN_ROWS, found, paper=True)
+    main_md, main_rows = table(MAIN_ROWS, found, paper=True, reference=collect_reference(Path(a.reference)))
     abl_md, abl_rows = table(ABLATION_ROWS, found, paper=False)
     (out / "table_main.md").write_text("# Main table\n\n" + note + " Paper figures are as reported in the paper, "
                                        "not measured here.\n\n" + main_md + "\n")
     (out / "table_ablation.md").write_text("# Ablations\n\n" + note + "\n\n" + abl_md + "\n")
-    (out / "tables.json").write_text(json.dumps({"main": main_rows, "ablation": abl_rows, "paper": PAPER}, indent=1))
+    lev_md, lev_rows = lever_table(Path(a.levers))
+    if lev_rows:
+        (out / "table_levers.md").write_text(
+            "# Strong-defender levers\n\nOne seed (0) per row, `cpu` preset plus the row's settings; score: mean +- "
+            "standard error over 100 episodes of the validation eval seed 777 (never the reported 12345). "
+            f"Made by `python -m experiments.paper_tables --levers {a.levers}`.\n\n" + lev_md + "\n")
+    (out / "tables.json").write_text(json.dumps({"main": main_rows, "ablation": abl_rows, "levers": lev_rows,
+                                                 "paper": PAPER}, indent=1))
     groups = sorted({g for g, _ in found})
     plot_curves(runs, out / "learning_curves.png", groups)
     print(main_md, "\n\n" + abl_md)

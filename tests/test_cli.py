@@ -83,3 +83,36 @@ def test_eval_flag_combinations_are_checked(capsys):
 def test_multi_host_flags_must_come_together(tmp_path, capsys):
     assert cc4_train.main(["--preset", "smoke", "--out", str(tmp_path / "x"), "--coordinator", "127.0.0.1:1"]) == 2
     assert "--num-processes and --process-id" in capsys.readouterr().err
+
+
+def test_snapshots_and_time_to_score(tmp_path):
+    from experiments import time_to_score
+
+    run = tmp_path / "run"
+    assert _train(run, "--total-steps", "64", "--snapshot-every", "1") == 0
+    snaps = sorted(p.name for p in (run / "snapshots").iterdir())
+    assert snaps == ["u000001", "u000002"]
+    info = json.loads((run / "snapshots" / "u000002" / "policy.json").read_text())
+    assert info["env_steps"] == 64 and info["train_seconds"] > 0 and info["obs_version"] >= 1
+    out = tmp_path / "tts.json"
+    argv = ["--runs", str(run), "--episodes", "1", "--batch", "1", "--seeds", "3", "--thresholds", "-1000000000", "0",
+            "--out", str(out)]
+    assert time_to_score.main(argv) == 0
+    rep = json.loads(out.read_text())
+    points = rep["runs"]["run"]["points"]
+    assert [p["snapshot"] for p in points] == snaps and all(p["score"] < 0 for p in points)
+    reach = rep["runs"]["run"]["first_reaching"]
+    assert reach["-1000000000.0"]["snapshot"] == "u000001" and reach["0.0"] is None
+    assert out.with_suffix(".png").exists()
+    with pytest.raises(SystemExit):  # the reported tables' evaluation seed is never a validation seed
+        time_to_score.parse_args(["--runs", str(run), "--seeds", "12345", "--out", str(out)])
+
+
+def test_reference_policies_and_blinding_from_the_command_line(tmp_path):
+    for extra in (["--policy", "blind_recover"], ["--policy", "alert_restore", "--blind"]):
+        out = tmp_path / "x.json"
+        assert cc4_eval.main([*extra, "--episodes", "1", "--batch", "1", "--out", str(out)]) == 0
+        rep = json.loads(out.read_text())
+        assert rep["algo"] == extra[1] and rep["blind"] == ("--blind" in extra) and rep["score_mean"] < 0
+    with pytest.raises(SystemExit):
+        cc4_eval.parse_args(["--policy", "sleep", "--blind", "--env", "cyborg"])

@@ -9,8 +9,7 @@ CybORG 4.0 is not on PyPI. Install it from its public repository into the same e
 :class:`CybORGBlueView` turns an ``EnterpriseMAE`` environment into exactly the
 :class:`~acdzero_jax.envs.cc4.state.BlueObservation` our simulator produces, from what the
 original gives the blue agents: the BlueFlatWrapper vectors (phase, blocks, events, messages),
-the action masks, the initial host/service layout of their zones (read at reset, as KEEP-style
-graph agents read CybORG's initial observation), the decoys they deployed and the files their
+the action masks, the hosts of their zones, the decoys they deployed and the files their
 Analyse actions found (read when those actions execute), and their own action bookkeeping. The
 flat and graph observation builders and the policies then run unchanged, and our action indices
 are CybORG's (the layout is the same, spec §8.3; padding indices are sent as Sleep).
@@ -34,8 +33,6 @@ INSTALL_HINT = (
     "prettytable, pygame and 'ray[rllib]' (see the README, section 'Running on the original CybORG')."
 )
 AGENTS = [f"blue_agent_{i}" for i in range(C.N_BLUE)]
-SVC_BY_NAME = {"sshd": C.SVC_SSHD, "otservice": C.SVC_OT, "apache2": C.SVC_APACHE, "mysqld": C.SVC_MYSQL,
-               "smtp": C.SVC_SMTP}
 DECOY_BY_NAME = {"apache2": 0, "tomcat.exe": 1, "tomcat": 1, "haraka": 2, "vsftpd": 3}
 
 
@@ -103,14 +100,6 @@ class CybORGBlueView:
             if C.HOST_BLUE[slot] < 0:
                 exists[slot] = C.host_name(slot) in names
         self.host_exists = exists
-        base = np.zeros((C.N_HOSTS, C.N_SERVICES), bool)
-        for slot in np.nonzero(exists & (C.HOST_K >= 0))[0]:
-            host = state.hosts[C.host_name(slot)]
-            for svc in host.services:
-                k = SVC_BY_NAME.get(_name(svc))
-                if k is not None:
-                    base[slot, k] = True
-        self.base_services = base
         self.action = A.SLEEP_INDEX.copy()
         self.remaining = np.zeros(C.N_BLUE, np.int32)
         self.found = np.zeros((C.N_HOSTS, 2), bool)
@@ -195,7 +184,7 @@ class CybORGBlueView:
             proc_event=jnp.asarray(self.proc), net_event=jnp.asarray(self.net), messages=jnp.asarray(self.messages),
             action_mask=jnp.asarray(self.action_mask), busy=jnp.asarray(self.remaining > 0),
             action=jnp.asarray(self.action, jnp.int32), remaining=jnp.asarray(self.remaining, jnp.int32),
-            host_exists=jnp.asarray(self.host_exists), base_services=jnp.asarray(self.base_services),
+            host_exists=jnp.asarray(self.host_exists),
             decoys=jnp.asarray(self.decoys), found_cmd=jnp.asarray(self.found[:, 0]),
             found_esc=jnp.asarray(self.found[:, 1]), analysed=jnp.asarray(self.analysed),
             last_proc=jnp.asarray(self.last[0]), last_net=jnp.asarray(self.last[1]))

@@ -88,3 +88,25 @@ def test_eval_rejects_bad_checkpoints(tmp_path, capsys):
     (tmp_path / "config.json").write_text(json.dumps({"train": {"algo": "ppo_flat"}}))
     assert cc4_eval.main(["--checkpoint", str(tmp_path), "--episodes", "1"]) == 2
     assert "not a policy checkpoint" in capsys.readouterr().err
+
+
+def test_a_policy_made_for_another_observation_is_refused(tmp_path):
+    """Checkpoints record the observation version; one made for another observation fails clearly."""
+    import jax
+
+    from acdzero_jax import checkpoint as ckpt
+    from acdzero_jax.config import TRAIN_PRESETS, to_dict
+    from acdzero_jax.loading import load_act
+    from acdzero_jax.networks import make_networks
+
+    cfg = TRAIN_PRESETS["smoke"]
+    nets = make_networks(cfg.net)
+    params = jax.eval_shape(jax.vmap(nets.init), jax.random.split(jax.random.key(0), 5))
+    params = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), params)
+    (tmp_path / "config.json").write_text(json.dumps({"train": to_dict(cfg)}))
+    info = {"algo": cfg.algo, "train": to_dict(cfg)}
+    ckpt.save_policy(tmp_path, params, {**info, **ckpt.obs_version("gnn")})
+    load_act(tmp_path)  # the current observation loads
+    ckpt.save_policy(tmp_path, params, info)  # no obs_version: made before it existed (version 1)
+    with pytest.raises(ckpt.CheckpointError, match="graph observation version 1.*builds version 2"):
+        load_act(tmp_path)

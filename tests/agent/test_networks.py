@@ -43,10 +43,13 @@ def test_bad_config_is_rejected():
 def test_typed_pooling_equals_segment_sum_over_the_edges():
     import jraph
 
-    g = jax.tree.map(lambda x: x[4], G.graph_observation(OBS))
+    slot = int(C.SERVER0_SLOT[C.ADM]) + 2
+    obs = OBS.replace(decoys=OBS.decoys.at[slot, 0].set(True).at[slot, 2].set(True).at[slot + 1, 3].set(True))
+    g = jax.tree.map(lambda x: x[4], G.graph_observation(obs))
+    assert g.nodes["mask"][G.PORT0:G.FILE0].sum() >= 2  # some decoy ports exist
     host_in, _ = typed_inputs(g)
     lo, hi = G.EDGE_RANGES["port->host"]
-    feat = jnp.concatenate([g.nodes["mask"][:, None].astype(jnp.float32), g.nodes["x"][:, :5]], -1)
+    feat = jnp.concatenate([g.nodes["mask"][:, None].astype(jnp.float32), g.nodes["x"][:, :4]], -1)
     onehot = jax.nn.one_hot(g.nodes["kind"], G.PORTS_PER_HOST)  # port index of each port node
     msg = (onehot[:, :, None] * feat[:, None, :]).reshape(G.N_NODES, -1)[g.senders[lo:hi]] * g.edges["mask"][lo:hi, None]
     pooled = jraph.segment_sum(msg, g.receivers[lo:hi], G.N_HOST)

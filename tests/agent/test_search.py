@@ -59,13 +59,21 @@ def test_dirichlet_noise_only_when_training():
 
 
 def test_evaluation_temperature_is_nearly_greedy():
-    greedy = 0
+    """At temperature 0.1 the action is drawn with p ~ visits ** 10: the most visited action (ties
+    count as greedy) is chosen as often as that law says, far more often than at temperature 1."""
+    greedy, expect, var, expect_t1 = 0, 0.0, 0.0, 0.0
     for i in range(10):
         out = run("muzero", False, jax.random.key(100 + i))
-        w = np.asarray(out.action_weights)
+        w = np.asarray(out.action_weights, np.float64)
+        top = np.isclose(w, w.max(1, keepdims=True))
         chosen = w[np.arange(B), np.asarray(out.action)]
-        greedy += (chosen == w.max(1)).sum()  # ties between equally visited actions count as greedy
-    assert greedy / (10 * B) > 0.9  # temperature 0.1: p ~ visits ** 10
+        greedy += (chosen == w.max(1)).sum()
+        p10 = w ** 10 / (w ** 10).sum(1, keepdims=True)
+        p_top = (p10 * top).sum(1)  # probability of a greedy choice at temperature 0.1
+        expect, var, expect_t1 = expect + p_top.sum(), var + (p_top * (1 - p_top)).sum(), expect_t1 + (w * top).sum()
+    n = 10 * B
+    assert abs(greedy - expect) <= 4 * np.sqrt(var) + 1, (greedy, expect)
+    assert expect / n > 0.75 and expect > expect_t1 + 4 * np.sqrt(var) + 1, (expect, expect_t1)
     assert SearchConfig().eval_temperature == 0.1 and SearchConfig().train_temperature == 1.0
 
 

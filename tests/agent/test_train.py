@@ -11,7 +11,8 @@ import pytest
 
 from acdzero_jax.config import TRAIN_PRESETS
 from acdzero_jax.networks import NETWORK_PRESETS
-from acdzero_jax.train import TrainConfig, distill_kl, make_train, ppo_clip_loss, semi_mdp_gae, unroll_targets
+from acdzero_jax.train import (TrainConfig, distill_kl, make_train, map_batch, ppo_clip_loss, semi_mdp_gae,
+                               unroll_targets)
 
 
 class TestLossPieces(chex.TestCase):
@@ -103,17 +104,15 @@ def test_optimisation_lowers_the_loss_on_a_fixed_batch():
 def test_vmap_over_agents_equals_each_agent_alone():
     runner = jax.jit(INIT)(jax.random.key(2))
     runner, batch, _ = jax.jit(TRAIN.collect)(runner)
-    data, ramp = batch[:-1], batch[-1]
-    obs = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), data[0])
-    per_agent = [x.reshape(x.shape[:1] + (-1,) + x.shape[3:]) for x in data[1:8]]
-    unroll = [x.reshape(x.shape[:2] + (-1,)) for x in data[8:]]
-    mb = (obs, *per_agent, *unroll, ramp)
+    mb = map_batch(batch, obs=lambda x: x.reshape((-1,) + x.shape[2:]),
+                   per_agent=lambda x: x.reshape(x.shape[:1] + (-1,) + x.shape[3:]),
+                   unroll=lambda x: x.reshape(x.shape[:2] + (-1,)))
     # with compact graphs, the gradient splits agents 0..3 (compact) from agent 4 (full graph)
     _, _, compact = make_train(dataclasses.replace(SMOKE, net=dataclasses.replace(SMOKE.net, compact_graphs=True)))
     grads, _ = jax.jit(compact.grad_fn)(runner.params, mb)
     one = jax.jit(jax.grad(TRAIN.loss_fn, has_aux=True), static_argnums=1)
     for i in (0, 4):
-        mb_i = (obs, *[x[i] for x in per_agent], *[x[i] for x in unroll], ramp)
+        mb_i = map_batch(mb, per_agent=lambda x: x[i], unroll=lambda x: x[i])
         g_i, _ = one(jax.tree.map(lambda x: x[i], runner.params), i, mb_i)
         jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a[i]), np.asarray(b), rtol=2e-4, atol=1e-6),
                      grads, g_i)
@@ -125,7 +124,7 @@ def test_capacity_updates_against_the_full_batch_update():
     _, _, full = make_train(full_cfg)
     runner = jax.jit(INIT)(jax.random.key(5))
     runner, batch, _ = jax.jit(full.collect)(runner)
-    dec = np.asarray(batch[2]).reshape(5, -1)  # [5, T * E]
+    dec = np.asarray(batch.decision).reshape(5, -1)  # [5, T * E]
     most, n = int(dec.sum(1).max()), dec.shape[1]
     assert most < n, "every sample is a decision: nothing to compact (choose another seed)"
     _, _, compact = make_train(dataclasses.replace(full_cfg, update_capacity=(most + 0.5) / n))
@@ -146,7 +145,7 @@ def test_capacity_updates_against_the_full_batch_update():
     # minibatch otherwise (here: agent 0 deciding at every step); either way the full update
     _, _, exact = make_train(dataclasses.replace(full_cfg, update_capacity=(most + 0.5) / n, update_overflow="full"))
     exact_opt = jax.jit(exact.optimise)
-    overflowing = batch[:2] + (batch[2].at[0].set(True),) + batch[3:]
+    overflowing = batch._replace(decision=batch.decision.at[0].set(True))
     for b, full_frac in ((batch, 0.0), (overflowing, 1.0)):
         p_full, _, m_full = (p1, None, m1) if full_frac == 0.0 else full_opt(runner.params, runner.opt_state, b, key)
         p4, _, m4 = exact_opt(runner.params, runner.opt_state, b, key)

@@ -131,10 +131,31 @@ def test_no_red_leak():
         jax.tree.map(np.testing.assert_array_equal, f(state), f(leaky))
 
 
+def test_what_blue_cannot_see_never_changes_an_observation():
+    """Spec §8.3b: services (the initial layout, reliabilities, OTService stopped) and red's
+    sessions and privileges are invisible; states differing only there observe identically."""
+    state, _ = _obs(3)
+    rng = np.random.default_rng(0)
+    real = slice(0, C.SVC_D_APACHE)  # the real services; decoy columns are blue's own knowledge
+    svc = np.asarray(state.hosts.svc).copy()
+    base = np.asarray(state.topo.base_services).copy()
+    flip = rng.random(base[:, real].shape) < 0.5
+    base[:, real] ^= flip
+    svc[:, real] = np.where(base[:, real], rng.integers(0, 101, svc[:, real].shape), -1)
+    svc[np.nonzero(C.HOST_IS_OT)[0], C.SVC_OT] = -1  # every OTService stopped
+    other = state.replace(topo=state.topo.replace(base_services=jnp.asarray(base)),
+                          hosts=state.hosts.replace(svc=jnp.asarray(svc, state.hosts.svc.dtype)))
+    other, _ = add_session(other, 1, slot_of(C.RZA, "server", 2), root=True)
+    other, _ = add_session(other, 2, slot_of(C.OZA, "user", 1), root=False)
+    assert not np.array_equal(np.asarray(other.hosts.svc), np.asarray(state.hosts.svc))
+    for f in (lambda s: FLAT(ENV.observe(s)), lambda s: GRAPH(ENV.observe(s))):
+        jax.tree.map(np.testing.assert_array_equal, f(state), f(other))
+
+
 def _permute_hosts(obs, perm):
     """Apply a permutation of global host slots to every per-host field of an observation."""
     p = jnp.asarray(perm)
-    per_host = ["proc_event", "net_event", "host_exists", "base_services", "decoys", "found_cmd", "found_esc",
+    per_host = ["proc_event", "net_event", "host_exists", "decoys", "found_cmd", "found_esc",
                 "analysed", "last_proc", "last_net"]
     obs = obs.replace(**{k: getattr(obs, k)[p] for k in per_host})
     # the action mask and running actions move with the hosts they name
@@ -200,6 +221,6 @@ def test_onehot_view_and_kinds():
     kinds = np.asarray(g.nodes["kind"])
     assert (kinds[:, G.SUBNET0:G.PORT0] == np.arange(9)).all()
     host_kind = kinds[:, :G.N_HOST][mask[:, :G.N_HOST]]
-    assert set(np.unique(host_kind)) <= {0, 1, 2, 3}
-    # OZ hosts (agents 1 and 3) carry the OT bit
-    assert (kinds[1, :16][mask[1, :16]] >= 2).all() and (kinds[0, :16][mask[0, :16]] < 2).all()
+    assert set(np.unique(host_kind)) <= {0, 1}  # server / user, from the hostname
+    servers = C.HOST_IS_SERVER[np.maximum(G.AGENT_SLOTS, 0)]
+    np.testing.assert_array_equal(kinds[:, :G.N_HOST][mask[:, :G.N_HOST]], np.where(servers, 0, 1)[mask[:, :G.N_HOST]])

@@ -39,13 +39,14 @@ _AGENTS = jnp.arange(C.N_BLUE)
 
 
 def intake(blue: BlueState, actions, action_mask):
-    """Returns ``(blue, executing[B], exec_index[B], invalid[B], discarded[B], restore_cost)``."""
+    """Returns ``(blue, executing[B], exec_index[B], invalid[B], discarded[B], restore_cost[B])``
+    (``restore_cost``: each agent's charge for a submitted Restore, spec §7)."""
     in_range = (actions >= 0) & (actions < A.MAX_ACTIONS)
     safe = jnp.clip(actions, 0, A.MAX_ACTIONS - 1)
     valid = in_range & action_mask[_AGENTS, safe]
     submitted = jnp.where(valid, safe, _SLEEP)
     verb = _VERB[_AGENTS, submitted]
-    restore_cost = C.RESTORE_COST * (verb == C.B_RESTORE).sum().astype(jnp.float32)
+    restore_cost = C.RESTORE_COST * (verb == C.B_RESTORE).astype(jnp.float32)
 
     idle = blue.remaining <= 0
     action = jnp.where(idle, submitted, blue.action)

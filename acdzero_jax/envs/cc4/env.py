@@ -83,7 +83,7 @@ class CC4Env:
             messages=state.blue.messages, action_mask=self.action_mask(state),
             busy=state.blue.remaining > 0, action=state.blue.action, remaining=state.blue.remaining,
             host_exists=state.topo.host_exists,
-            base_services=state.topo.base_services, decoys=state.hosts.svc[:, C.SVC_D_APACHE:] >= 0,
+            decoys=state.hosts.svc[:, C.SVC_D_APACHE:] >= 0,
             found_cmd=state.blue.found_cmd, found_esc=state.blue.found_esc, analysed=state.blue.analysed,
             last_proc=state.blue.last_proc, last_net=state.blue.last_net,
         )
@@ -144,13 +144,14 @@ class CC4Env:
         t_next = t + 1
         events = jnp.stack([lwf, asf, ria]).astype(jnp.int32)  # [3, 9]
         by_type = events.astype(jnp.float32) * _REWARD[phase].T
-        reward = by_type.sum() + restore_cost
+        reward = by_type.sum() + restore_cost.sum()
 
         new_state = state.replace(t=t_next, hosts=hosts, blue=blue, red=red)
         done = t_next >= cfg.episode_length
         red_user, red_root = red_mod.red_host_summary(red)
         info = StepInfo(
-            phase=phase, reward_by_type=by_type, events_by_type=events, restore_cost=restore_cost,
+            phase=phase, reward_by_type=by_type, events_by_type=events, restore_cost=restore_cost.sum(),
+            restore_cost_by_agent=restore_cost,
             impacts_executed=impact_exec.sum().astype(jnp.int32),
             impacts_success=impact_ok.sum().astype(jnp.int32),
             invalid_actions=invalid, discarded=discarded,
@@ -176,6 +177,7 @@ class CC4Env:
         return StepInfo(
             phase=jnp.int32(0), reward_by_type=jnp.zeros((3, C.N_SUBNETS), jnp.float32),
             events_by_type=jnp.zeros((3, C.N_SUBNETS), jnp.int32), restore_cost=jnp.float32(0.0),
+            restore_cost_by_agent=jnp.zeros(C.N_BLUE, jnp.float32),
             impacts_executed=jnp.int32(0), impacts_success=jnp.int32(0), invalid_actions=zb, discarded=zb,
             blue_exec_verb=jnp.zeros(C.N_BLUE, jnp.int32), blue_exec_host=jnp.full(C.N_BLUE, -1, jnp.int32),
             blue_exec_had_red=zb, blue_exec_red_left=zb,

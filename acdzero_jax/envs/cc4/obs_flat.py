@@ -14,6 +14,7 @@ import numpy as np
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.state import BlueObservation
 
+OBS_VERSION = 1  # the original's vector, unchanged since the first release (checkpoints record it)
 BLOCK = 59
 FLAT_SIZE = 210
 FLAT_SIZES = np.array([1 + BLOCK * len(s) + 4 * C.MESSAGE_BITS for s in C.BLUE_SUBNETS], dtype=np.int32)  # 92 / 210

@@ -1,11 +1,38 @@
 """Attributed-graph observations (one fixed-shape ``jraph.GraphsTuple`` per blue agent) and the
 graph-edit action interface.
 
-Only information the original gives a blue agent is used (spec §8-§9, plus what KEEP-style graph
-agents read from CybORG's raw observations): the hosts of its own zone with their initial
-services, this step's events (and the agent's memory of past ones), its own Analyse results,
-decoys and in-progress actions, the block table entries into its own subnets, the mission phase,
-the comms policy and the messages it received. Nothing here reads red state.
+Only information the original gives a blue agent is used (spec §8.3b): the hosts of its own zone
+(names and interfaces, no services), this step's events (and the agent's memory of past ones),
+what its own actions returned (Analyse's files, the decoys DeployDecoy placed) and its own
+in-progress actions, the block table entries into its own subnets, the mission phase, the comms
+policy and the messages it received. Nothing here reads services or red state (tested: states
+that differ only there give identical observations). ``OBS_VERSION`` names this observation;
+checkpoints record it and refuse to load under another.
+
+Audit (every input -> where a blue agent gets it in the original):
+
+======================================  ===========================================================
+feature                                 source in CybORG CC4 (blue agent's view)
+======================================  ===========================================================
+host node exists, server / user role    initial OSINT (``Interfaces``, ``System info``) of its
+                                        zone's hosts; the role is the hostname's
+process / network event this step       BlueFlatWrapper event bits (spec §8.2)
+recency of past events                  the agent's memory of those bits (reset by its Restore)
+restoring / removing / analysing /      its own submitted action and its known duration (§3.3)
+decoying this host now
+analysed since its Restore              its own actions
+file nodes (cmd.sh / escalate.sh found) the raw result of its own Analyse
+port nodes (a decoy listening there)    the raw result of its own DeployDecoy (it names the decoy
+                                        process and service, hence the port); removed by its Restore
+subnet id, own-zone flag                the scenario layout in its observation (subnet one-hot)
+messages (8 bits per sender)            the message bits of the flat vector
+pair edges: blocked, policy says block  the flat vector's blocked-from and comms-policy rows
+globals: phase, step, steps to next     the phase element of the flat vector and the step count
+phase, busy, remaining ticks, agent id  its own submissions
+======================================  ===========================================================
+
+Dropped in version 2: the ports of real services and the "has OTService" host role (both read the
+initial service layout, which blue never sees).
 
 Nodes (fixed order; ``nodes["mask"]`` marks the ones that exist this step). Categorical features
 are carried as integer codes -- ``nodes["type"]`` and ``nodes["kind"]`` -- and one-hot encoded
@@ -17,14 +44,14 @@ agents small enough to build and store at simulator speed.
 type       count  kind (one-hot)     ``x`` features
 =========  =====  =================  ====================================================================
 Host       48     role (server/user) process / network event this step; recency of the last process /
-                  x has OTService    network event (exp(-age/10)); being restored / removed / analysed /
+                                     network event (exp(-age/10)); being restored / removed / analysed /
                                      decoyed by the agent's running action; analysed since its Restore.
                                      (OS: always Linux in CC4, so it carries no information.)
 Subnet     9      subnet id          own-zone flag; the 8-bit message received from the agent defending
                                      this subnet (on each of the sender's subnets); sender flag
-Port       288    port number        6 per host (22, 1, 80, 3390, 25, 443): real service listening
-                  (22,1,80,3390,     (sshd / OTService / apache2 / mysqld / smtp as the port implies);
-                  25,443)            decoys listening (Apache, Tomcat, Haraka, Vsftpd)
+Port       288    port number        6 per host (22, 1, 80, 3390, 25, 443): which decoy the agent
+                  (22,1,80,3390,     deployed listens there (Apache, Tomcat, Haraka, Vsftpd); a port
+                  25,443)            node exists only where one does
 File       96     cmd.sh /           2 per host, present when the last Analyse found them: density
                   escalate.sh        (0.9), signed (0)
 =========  =====  =================  ====================================================================
@@ -55,6 +82,8 @@ from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.state import BlueObservation
 
+OBS_VERSION = 2  # bump when a feature changes; checkpoints record it (checkpoint.py)
+
 # --------------------------------------------------------------------------------------------
 # Layout
 # --------------------------------------------------------------------------------------------
@@ -67,9 +96,9 @@ N_NODES = FILE0 + N_FILE  # 441
 NODE_TYPES = ("host", "subnet", "port", "file")
 T_HOST, T_SUBNET, T_PORT, T_FILE = range(4)
 N_FEATURES = 10
-KIND_SIZES = (4, N_SUBNET, PORTS_PER_HOST, FILES_PER_HOST)  # categorical codes per node type
+KIND_SIZES = (2, N_SUBNET, PORTS_PER_HOST, FILES_PER_HOST)  # categorical codes per node type
 KIND_OFFSET = np.cumsum((0,) + KIND_SIZES[:-1])
-N_KINDS = int(sum(KIND_SIZES))  # 21
+N_KINDS = int(sum(KIND_SIZES))  # 19
 N_PAIRS = 24
 EDGE_TYPES = ("port->host", "file->host", "host->subnet", "subnet->host", "subnet-subnet", "pair")
 N_EDGE_FEATURES = 2
@@ -206,7 +235,7 @@ def agent_hosts(x: jnp.ndarray, agent) -> jnp.ndarray:
 def _static_kinds():
     kind = np.zeros((C.N_BLUE, N_NODES), dtype=np.int32)
     slots = np.maximum(AGENT_SLOTS, 0)
-    kind[:, HOST0:SUBNET0] = np.where(C.HOST_IS_SERVER[slots], 0, 1) + 2 * C.HOST_IS_OT[slots]
+    kind[:, HOST0:SUBNET0] = np.where(C.HOST_IS_SERVER[slots], 0, 1)  # from the hostname
     kind[:, SUBNET0:PORT0] = np.arange(N_SUBNET)
     kind[:, PORT0:FILE0] = np.tile(np.arange(PORTS_PER_HOST), N_HOST)
     kind[:, FILE0:] = np.tile(np.arange(FILES_PER_HOST), N_HOST)
@@ -254,11 +283,11 @@ def agent_graph(obs: BlueObservation, agent) -> jraph.GraphsTuple:
         f32(hosts(obs.analysed)), jnp.zeros(N_HOST, DTYPE),
     ], -1)
 
-    # Ports: listening = a real service of the snapshot on that port, or a deployed decoy.
-    real = (hosts(obs.base_services)[:, None, :C.SVC_D_APACHE] & _PORT_SVC[None, :, :C.SVC_D_APACHE]).any(-1)
+    # Ports: a port node exists where a decoy the agent deployed listens (DeployDecoy's result names
+    # the decoy, hence its port); blue never learns which real services listen (spec §8.3b).
     dec = hosts(obs.decoys)[:, None, :] & _PORT_SVC[None, :, C.SVC_D_APACHE:]  # [48, 6, 4]
-    listening = (real | dec.any(-1)) & exists[:, None]
-    port_x = jnp.concatenate([f32(real)[..., None], f32(dec), jnp.zeros(real.shape + (N_FEATURES - 5,), DTYPE)], -1)
+    listening = dec.any(-1) & exists[:, None]
+    port_x = jnp.concatenate([f32(dec), jnp.zeros(listening.shape + (N_FEATURES - 4,), DTYPE)], -1)
 
     files = hosts(jnp.stack([obs.found_cmd, obs.found_esc], -1)) & exists[:, None]  # [48, 2]
     file_x = jnp.broadcast_to(jnp.asarray([0.9] + [0.0] * (N_FEATURES - 1), DTYPE), files.shape + (N_FEATURES,))

@@ -4,19 +4,36 @@
 * ``random``: every agent draws uniformly among its *unmasked* indices every step, also while busy
   (such submissions are discarded, but a discarded Restore still costs -1), as spec §11's masked
   reference did.
+* ``blind_recover``: the observation-blind floor. Every *idle* agent picks a uniformly random
+  existing host of its own subnets and Removes it or Restores it (probability 0.5 each, i.e.
+  uniform over its valid Remove and Restore indices); a busy agent Sleeps (a Restore submitted
+  while busy would be discarded yet still cost -1). It reads only ``obs.busy`` (what the agent
+  submitted itself) and the episode's action mask, never an alert: any trained defender must
+  clear it.
+* ``alert_restore``: a sighted hand-written reference. An idle agent Restores a uniformly random
+  one of its hosts with a process-creation alert in the last ``ALERT_WINDOW`` steps
+  (``obs.last_proc``: the agent's memory of its own flat observations); with none, it behaves as ``blind_recover`` with probability ``BLIND_RATE`` and Sleeps
+  otherwise. It shows what reading the alerts is worth on this simulator.
 * ``random_unmasked``: uniform over all ``[0, n_actions)`` indices of the agent, absent-slot ones
   included (they execute Sleep): the policy behind ``reference.json``'s "random" figures.
 """
 from __future__ import annotations
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 
 from acdzero_jax.envs.cc4 import actions as A
+from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.sampling import choose_uniform
 
 _SLEEP = jnp.asarray(A.SLEEP_INDEX)
 _N = jnp.asarray(A.N_ACTIONS)
+_RECOVER = jnp.asarray((A.ACTION_VERB == C.B_REMOVE) | (A.ACTION_VERB == C.B_RESTORE)) & ~jnp.asarray(A.ACTION_IS_PADDING)
+_RESTORE = jnp.asarray(A.ACTION_VERB == C.B_RESTORE) & ~jnp.asarray(A.ACTION_IS_PADDING)
+_HOST = jnp.asarray(np.maximum(A.ACTION_HOST, 0))
+ALERT_WINDOW = 4  # steps an alert stays actionable for alert_restore
+BLIND_RATE = 0.25  # alert_restore's chance of a blind Remove/Restore when no alert is pending
 
 
 def sleep(obs, mask, key):
@@ -36,7 +53,24 @@ def random_unmasked(obs, mask, key):
     return jnp.minimum((u * _N).astype(jnp.int32), _N - 1)
 
 
-POLICIES = {"sleep": sleep, "random": random, "random_unmasked": random_unmasked}
+def blind_recover(obs, mask, key):
+    idx, _ = choose_uniform(mask & _RECOVER, jax.random.uniform(key, mask.shape[:-1]))
+    return jnp.where(obs.busy, _SLEEP, idx)
+
+
+def alert_restore(obs, mask, key):
+    k_alert, k_blind, k_coin = jax.random.split(key, 3)
+    # a Restore takes 5 > ALERT_WINDOW steps, so a Restored host's alert has expired when it ends
+    recent = (obs.last_proc >= 0) & (obs.t - 1 - obs.last_proc < ALERT_WINDOW)
+    pending = mask & _RESTORE & recent[_HOST]  # [5, 242]
+    alert_idx, has_alert = choose_uniform(pending, jax.random.uniform(k_alert, mask.shape[:-1]))
+    blind_idx, _ = choose_uniform(mask & _RECOVER, jax.random.uniform(k_blind, mask.shape[:-1]))
+    fallback = jnp.where(jax.random.uniform(k_coin, mask.shape[:-1]) < BLIND_RATE, blind_idx, _SLEEP)
+    return jnp.where(obs.busy, _SLEEP, jnp.where(has_alert, alert_idx, fallback))
+
+
+POLICIES = {"sleep": sleep, "random": random, "random_unmasked": random_unmasked,
+            "blind_recover": blind_recover, "alert_restore": alert_restore}
 
 
 def get_policy(name: str):

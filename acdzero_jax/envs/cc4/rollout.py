@@ -38,23 +38,50 @@ def policy_from_reference(policy) -> ActFn:
     return act
 
 
-def run_episodes_chunked(env: CC4Env, act: ActFn, seed: int, n_episodes: int, batch: int,
-                         collect: Callable | None = None, log: Callable[[str], None] | None = print):
+def blind_observation(obs):
+    """``obs`` with every alert taken away: this step's process / network event bits zeroed, their
+    recency memory (``last_proc`` / ``last_net``) reset to -1 and the received messages zeroed.
+    A defender that reads the network must score clearly worse on it (``cc4_eval --blind``)."""
+    return obs.replace(proc_event=jnp.zeros_like(obs.proc_event), net_event=jnp.zeros_like(obs.net_event),
+                       last_proc=jnp.full_like(obs.last_proc, -1), last_net=jnp.full_like(obs.last_net, -1),
+                       messages=jnp.zeros_like(obs.messages))
+
+
+def blinded(act: ActFn) -> ActFn:
+    """``act`` fed :func:`blind_observation` at every step."""
+    return lambda obs, key: act(blind_observation(obs), key)
+
+
+def run_episodes_chunked(env: CC4Env, act, seed: int, n_episodes: int, batch: int,
+                         collect: Callable | None = None, log: Callable[[str], None] | None = print,
+                         params: Any = None, runner: Callable | None = None):
     """``run_episodes`` in chunks of ``batch`` parallel episodes (bounded memory), on the host.
 
+    With ``params``, ``act(params, obs, key)`` takes them as an argument (one compilation for any
+    parameters of the same shapes; pass the ``runner`` of :func:`episode_runner` to reuse it).
     Returns a list of per-chunk :class:`EpisodeResults` (numpy). Reproducible from ``seed``.
     """
     import time
 
-    runner = jax.jit(lambda k, n: run_episodes(env, act, k, n, collect=collect), static_argnums=1)
+    if runner is None:
+        runner = episode_runner(env, act, collect, with_params=params is not None)
+    call = (lambda k, n: runner(params, k, n)) if params is not None else runner
     chunks, done, t0 = [], 0, time.time()
     for k in jax.random.split(jax.random.key(seed), (n_episodes + batch - 1) // batch):
         n = min(batch, n_episodes - done)
-        chunks.append(jax.device_get(runner(k, n)))
+        chunks.append(jax.device_get(call(k, n)))
         done += n
         if log:
             log(f"  [{done}/{n_episodes} episodes] {time.time() - t0:6.1f}s")
     return chunks
+
+
+def episode_runner(env: CC4Env, act, collect: Callable | None = None, with_params: bool = False):
+    """Jitted ``(key, n) -> EpisodeResults`` (or ``(params, key, n)`` with ``with_params``)."""
+    if with_params:
+        return jax.jit(lambda p, k, n: run_episodes(env, lambda o, kk: act(p, o, kk), k, n, collect=collect),
+                       static_argnums=2)
+    return jax.jit(lambda k, n: run_episodes(env, act, k, n, collect=collect), static_argnums=1)
 
 
 def run_episodes(env: CC4Env, act: ActFn, key: jax.Array, n_episodes: int,

@@ -175,9 +175,10 @@ class CC4State:
 class BlueObservation:
     """What the blue side observes after a step (before per-agent filtering by the builders).
 
-    Everything here is information the original gives blue agents (spec §8-§9): the mission phase,
-    the block table, this step's detection events on host slots, the messages just sent, the
-    episode's action masks, plus each agent's own busy state (an agent knows what it submitted).
+    Everything here is information the original gives blue agents (spec §8-§9, §8.3b): the mission
+    phase, the block table, this step's detection events on host slots, the messages just sent,
+    the episode's action masks, each agent's own busy state (an agent knows what it submitted) and
+    what its own actions returned (decoys deployed, files found). No services, no red state.
     """
 
     phase: chex.Array  # int32[]
@@ -191,8 +192,7 @@ class BlueObservation:
     action: chex.Array  # int32[B]: the agent's action in progress (or last executed), flat index
     remaining: chex.Array  # int32[B]: ticks before it executes (0 = idle)
     host_exists: chex.Array  # bool[H]
-    base_services: chex.Array  # bool[H, 9]: initial service layout (KEEP-style agents read it)
-    decoys: chex.Array  # bool[H, 4]: decoys the defenders deployed (they know their own actions)
+    decoys: chex.Array  # bool[H, 4]: decoys the defenders deployed (DeployDecoy's result names the decoy)
     found_cmd: chex.Array  # bool[H]
     found_esc: chex.Array  # bool[H]
     analysed: chex.Array  # bool[H]
@@ -208,6 +208,7 @@ class StepInfo:
     reward_by_type: chex.Array  # float32[3, 9]: (LWF, ASF, RIA) x subnet, this step
     events_by_type: chex.Array  # int32[3, 9]: counts behind reward_by_type
     restore_cost: chex.Array  # float32[]: -1 per submitted Restore
+    restore_cost_by_agent: chex.Array  # float32[B]: the same, per blue agent (sums to restore_cost)
     impacts_executed: chex.Array  # int32[]: red Impacts that reached execution (scored)
     impacts_success: chex.Array  # int32[]: OTService actually stopped
     invalid_actions: chex.Array  # bool[B]: out-of-range or masked index (executed as Sleep)

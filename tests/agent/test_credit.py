@@ -1,0 +1,128 @@
+"""Training signals beside the team reward (zone credit, red-presence shaping), the reference
+policies that bound a defender (the blind floor, the alert heuristic) and the blinding used to
+check that a defender reads its alerts."""
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from acdzero_jax.envs.cc4 import CC4Env, actions as A, constants as C, policies
+from acdzero_jax.envs.cc4.rollout import blind_observation, blinded, policy_from_reference
+from acdzero_jax.train import TrainConfig, credited_reward, red_potential, zone_reward
+
+UNDEFENDED = ~C.BLUE_ZONE.any(0)  # contractor network, internet
+
+
+@pytest.fixture(scope="module")
+def random_play():
+    """Timesteps of 60 steps of one environment under the masked random policy (stacked)."""
+    env = CC4Env()
+
+    def run(key):
+        state, ts = env.reset(key)
+
+        def step(carry, k):
+            state, ts = carry
+            k_act, k_env = jax.random.split(k)
+            act = policies.random(ts.observation, ts.observation.action_mask, k_act)
+            state, ts2 = env.step(state, act, jnp.zeros((5, 8), bool), k_env)
+            return (state, ts2), (ts, ts2)
+
+        return jax.lax.scan(step, (state, ts), jax.random.split(jax.random.key(1), 60))[1]
+
+    return jax.jit(run)(jax.random.key(3))
+
+
+def test_zone_rewards_and_undefended_penalties_add_up_to_the_team_reward(random_play):
+    _, ts = random_play
+    zone = np.asarray(zone_reward(ts.extras))  # [T, 5]
+    rest = np.asarray(ts.extras.reward_by_type.sum(-2))[:, UNDEFENDED].sum(-1)
+    np.testing.assert_allclose(zone.sum(-1) + rest, np.asarray(ts.reward), atol=1e-5)
+    assert float(np.asarray(ts.extras.restore_cost_by_agent).sum()) < 0  # random play restores
+    np.testing.assert_allclose(np.asarray(ts.extras.restore_cost_by_agent).sum(-1), np.asarray(ts.extras.restore_cost))
+
+
+def test_credited_reward_interpolates_between_team_and_zone(random_play):
+    _, ts = random_play
+    team = credited_reward(ts.reward, ts.extras, 1.0)
+    chex.assert_shape(team, (60, 5))
+    np.testing.assert_array_equal(np.asarray(team), np.broadcast_to(np.asarray(ts.reward)[:, None], (60, 5)))
+    np.testing.assert_allclose(np.asarray(credited_reward(ts.reward, ts.extras, 0.0)),
+                               np.asarray(zone_reward(ts.extras)))
+    mix = credited_reward(ts.reward, ts.extras, 0.25)
+    np.testing.assert_allclose(np.asarray(mix), 0.25 * np.asarray(team) + 0.75 * np.asarray(zone_reward(ts.extras)),
+                               atol=1e-5)
+
+
+def test_red_potential_counts_each_agents_red_hosts(random_play):
+    prev, ts = random_play
+    phi = np.asarray(red_potential(ts))  # [T, 5]
+    user, root = np.asarray(ts.extras.host_red_user), np.asarray(ts.extras.host_red_root)
+    degraded = np.asarray(ts.extras.host_degraded)
+    for agent in range(C.N_BLUE):
+        own = C.HOST_BLUE == agent
+        expect = -((user | root)[:, own].sum(-1) + root[:, own].sum(-1) + degraded[:, own].sum(-1))
+        np.testing.assert_array_equal(phi[:, agent], expect)
+    assert (phi < 0).any(), "60 steps of random play leave red on some defended host"
+    assert not np.asarray(red_potential(prev))[0].any(), "no red on defended hosts at reset"
+    last = jax.tree.map(lambda x: x[-1], ts).replace(step_type=jnp.int32(2))
+    assert not np.asarray(red_potential(last)).any(), "terminal potential is 0"
+
+
+def test_bad_credit_settings_are_rejected():
+    with pytest.raises(ValueError, match="team_credit"):
+        TrainConfig(team_credit=1.5)
+    with pytest.raises(ValueError, match="red_shaping"):
+        TrainConfig(red_shaping=-1.0)
+
+
+def test_blind_recover_removes_or_restores_own_hosts_when_idle_only(random_play):
+    _, ts = random_play
+    obs = jax.tree.map(lambda x: x[10], ts.observation)
+    acts = jax.vmap(lambda k: policies.blind_recover(obs, obs.action_mask, k))(jax.random.split(jax.random.key(0), 400))
+    acts = np.asarray(acts)
+    mask = np.asarray(obs.action_mask)
+    busy = np.asarray(obs.busy)
+    for agent in range(C.N_BLUE):
+        verbs = A.ACTION_VERB[agent, acts[:, agent]]
+        if busy[agent]:
+            assert (acts[:, agent] == A.SLEEP_INDEX[agent]).all()
+            continue
+        assert mask[agent, acts[:, agent]].all()
+        assert np.isin(verbs, [C.B_REMOVE, C.B_RESTORE]).all()
+        assert 0.35 < (verbs == C.B_RESTORE).mean() < 0.65
+        assert np.isin(A.ACTION_HOST[agent, acts[:, agent]], np.where(C.HOST_BLUE == agent)[0]).all()
+
+
+def test_alert_restore_restores_the_alerted_host():
+    env = CC4Env()
+    _, ts = env.reset(jax.random.key(0))
+    obs = ts.observation
+    slot = int(np.where((C.HOST_BLUE == 1) & np.asarray(obs.host_exists))[0][3])
+    obs = obs.replace(t=jnp.int32(20), last_proc=obs.last_proc.at[slot].set(19))
+    act = np.asarray(policies.alert_restore(obs, obs.action_mask, jax.random.key(1)))
+    assert act[1] == A.action_index(1, C.B_RESTORE, slot=slot)
+    late = obs.replace(t=jnp.int32(20 + policies.ALERT_WINDOW))
+    acts = np.asarray(jax.vmap(lambda k: policies.alert_restore(late, late.action_mask, k))(
+        jax.random.split(jax.random.key(2), 200)))
+    assert (acts[:, 1] != A.action_index(1, C.B_RESTORE, slot=slot)).mean() > 0.9  # alert expired
+
+
+def test_blinding_removes_every_alert_and_nothing_else(random_play):
+    _, ts = random_play
+    obs = jax.tree.map(lambda x: x[30], ts.observation)
+    obs = obs.replace(messages=jnp.ones_like(obs.messages), proc_event=jnp.ones_like(obs.proc_event))
+    b = blind_observation(obs)
+    assert not np.asarray(b.proc_event).any() and not np.asarray(b.net_event).any()
+    assert not np.asarray(b.messages).any()
+    assert (np.asarray(b.last_proc) == -1).all() and (np.asarray(b.last_net) == -1).all()
+    for name in ("t", "phase", "blocks", "busy", "action", "remaining", "action_mask", "analysed"):
+        np.testing.assert_array_equal(np.asarray(getattr(b, name)), np.asarray(getattr(obs, name)))
+    seen = []
+    act = blinded(lambda o, k: (seen.append(o) or A.SLEEP_INDEX, jnp.zeros((5, 8), bool)))
+    act(obs, jax.random.key(0))
+    assert not np.asarray(seen[0].proc_event).any()
+    # the alert heuristic without alerts never targets the alerted host on purpose
+    ref = policy_from_reference(policies.alert_restore)
+    chex.assert_shape(ref(obs, jax.random.key(0))[0], (5,))
