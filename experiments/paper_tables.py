@@ -147,7 +147,9 @@ def lever_table(folder: Path) -> tuple[str, list]:
         cfg = json.loads((d / "config.json").read_text())
         pol = json.loads((d / "policy.json").read_text()) if (d / "policy.json").exists() else {}
         cmd = cfg.get("command", "").replace("python -m experiments.cc4_train ", "")
-        cmd = " ".join(w for w in cmd.split() if not w.startswith(("/", "runs/", "results/")))
+        words = cmd.split()
+        cmd = " ".join(w for i, w in enumerate(words)  # the run folder says nothing about the lever
+                       if w not in ("--out", "--no-progress") and not (i and words[i - 1] == "--out"))
         b = e["breakdown"]["by_type"]
         row = {"run": d.name, "command": cmd, "obs_version": pol.get("obs_version", 1), "env_steps": pol.get("env_steps"),
                "score": e["score_mean"], "score_se": e["score_se"], "episodes": e["episodes"], "eval_seed": e["seed"],

@@ -139,23 +139,27 @@ def main(argv=None):
         return {"auc": auc(p[test], labels[test]), "logloss": logloss(p[test], labels[test]),
                 "base_logloss": logloss(np.full(test.sum(), base), labels[test])}
 
-    def fit(init_params, logits_fn, key):
-        """Full-batch Adam on the mean logistic loss over the training states' valid labels."""
+    def fit(init_params, logits_fn, data):
+        """Full-batch Adam on the mean logistic loss over the training states' valid labels.
+        ``logits_fn(params, data)``; the data are arguments of the compiled loop, not constants."""
         tx = optax.adam(args.lr)
 
-        def loss(params):
-            lg = logits_fn(params)
-            ll = optax.sigmoid_binary_cross_entropy(lg, y) * w * tr[:, None, None]
-            return ll.sum() / (w * tr[:, None, None]).sum()
+        def loss(params, data, y, wt):
+            ll = optax.sigmoid_binary_cross_entropy(logits_fn(params, data), y) * wt
+            return ll.sum() / wt.sum()
 
         @jax.jit
-        def step(carry, _):
-            params, opt = carry
-            l, g = jax.value_and_grad(loss)(params)
-            upd, opt = tx.update(g, opt, params)
-            return (optax.apply_updates(params, upd), opt), l
+        def run(params, data, y, wt):
+            def step(carry, _):
+                params, opt = carry
+                l, g = jax.value_and_grad(loss)(params, data, y, wt)
+                upd, opt = tx.update(g, opt, params)
+                return (optax.apply_updates(params, upd), opt), l
 
-        (params, _), losses = jax.lax.scan(step, (init_params, tx.init(init_params)), None, args.steps)
+            (params, _), losses = jax.lax.scan(step, (params, tx.init(params)), None, args.steps)
+            return params, losses
+
+        params, losses = run(init_params, data, y, w * tr[:, None, None])
         return params, np.asarray(losses)
 
     results = {"policy": args.policy, "states": int(len(red)), "train_states": int(train.sum()),
@@ -174,12 +178,13 @@ def main(argv=None):
         k_dim = jax.eval_shape(lambda: host_keys(h0, jax.tree.map(lambda x: x[0, 0], g))).shape[-1]
         p0 = {"h": h0, "w": jnp.zeros(k_dim), "b": jnp.float32(np.log(base / (1 - base)))}
 
-        def logits_fresh(params, g=g):
-            keys = jax.vmap(jax.vmap(host_keys, in_axes=(None, 0)), in_axes=(None, 0))(params["h"], g)  # [N,5,48,K]
+        def logits_fresh(params, graphs):
+            keys = jax.vmap(jax.vmap(host_keys, in_axes=(None, 0)), in_axes=(None, 0))(params["h"], graphs)  # [N,5,48,K]
             return keys @ params["w"] + params["b"]
 
-        params, losses = fit(p0, logits_fresh, key)
-        results["probes"][f"fresh/{name}"] = {**report(jax.jit(logits_fresh)(params)), "final_train_loss": float(losses[-1])}
+        params, losses = fit(p0, logits_fresh, g)
+        results["probes"][f"fresh/{name}"] = {**report(jax.jit(logits_fresh)(params, g)),
+                                              "final_train_loss": float(losses[-1])}
         print(f"fresh {name}: {results['probes'][f'fresh/{name}']} ({time.time() - t0:.0f}s)", flush=True)
 
     if args.checkpoint:
@@ -198,11 +203,12 @@ def main(argv=None):
             keys = jax.lax.stop_gradient(keys)
             p0 = {"w": jnp.zeros((C.N_BLUE, keys.shape[-1])), "b": jnp.full(C.N_BLUE, np.log(base / (1 - base)))}
 
-            def logits_frozen(params, keys=keys):
+            def logits_frozen(params, keys):
                 return jnp.einsum("nahk,ak->nah", keys, params["w"]) + params["b"][None, :, None]
 
-            params, losses = fit(p0, logits_frozen, jax.random.key(args.seed))
-            results["probes"][f"frozen/{name}"] = {**report(logits_frozen(params)), "final_train_loss": float(losses[-1]),
+            params, losses = fit(p0, logits_frozen, keys)
+            results["probes"][f"frozen/{name}"] = {**report(logits_frozen(params, keys)),
+                                                   "final_train_loss": float(losses[-1]),
                                                    "checkpoint": args.checkpoint}
             print(f"frozen {name}: {results['probes'][f'frozen/{name}']} ({time.time() - t0:.0f}s)", flush=True)
     results["wall_seconds"] = time.time() - t0
