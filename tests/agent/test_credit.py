@@ -123,6 +123,6 @@ def test_blinding_removes_every_alert_and_nothing_else(random_play):
     act = blinded(lambda o, k: (seen.append(o) or A.SLEEP_INDEX, jnp.zeros((5, 8), bool)))
     act(obs, jax.random.key(0))
     assert not np.asarray(seen[0].proc_event).any()
-    # the alert heuristic without alerts never targets the alerted host on purpose
+    # the alert heuristic runs through the reference-policy adapter (one action per agent)
     ref = policy_from_reference(policies.alert_restore)
     chex.assert_shape(ref(obs, jax.random.key(0))[0], (5,))
