@@ -18,7 +18,7 @@ from acdzero_jax.train import TrainConfig
 # (gumbel_value_scale 0.02): measured on this machine, MuZero's pUCT with 16 simulations over
 # ~100-240 actions puts ~0.9 of the visits on one action and runs 4x slower, and distilling a
 # search over a still-untrained model from the first update collapsed the actor (see the issue
-# notes). `--search muzero --set warmup=0 --set search.gumbel_value_scale=0.1` restores the paper.
+# notes). `--search muzero` restores the paper's search (``with_search_policy``: pUCT, Dirichlet, no warm-up).
 #
 # The Gumbel search's tree spans 24 root candidates (``num_candidates``): with 16 simulations and
 # 16 considered actions this gives exactly the full search's action and policy, 1.9x faster
@@ -47,6 +47,25 @@ TRAIN_PRESETS["cpu-fast"] = dataclasses.replace(TRAIN_PRESETS["cpu"], n_epochs=1
 # the red-presence shaping potential (training only) for 10x the env-steps (~1 h on 2 cores alone;
 # the 30 % PPO warm-up is then 900k env-steps). Not yet at the issue's -400 target.
 TRAIN_PRESETS["cpu-long"] = dataclasses.replace(TRAIN_PRESETS["cpu"], red_shaping=1.0, total_env_steps=3_000_192)
+
+
+def with_search_policy(cfg: TrainConfig, policy: str) -> TrainConfig:
+    """``cfg`` with its search switched to ``policy`` (``cc4_train --search``), valid on every preset.
+
+    "muzero" is the paper's search: mctx's pUCT MuZero policy with the paper's settings
+    (``SearchConfig`` defaults: Dirichlet 0.3 / 0.25, dynamic c1) and no PPO warm-up
+    (``warmup=0``); "gumbel" is the CPU presets' Gumbel search (``_CPU_SEARCH``) with the preset's
+    warm-up. Both keep the preset's number of simulations. A preset already on ``policy`` is
+    returned unchanged; ``--set`` overrides are applied afterwards and may change anything.
+    """
+    if policy not in ("muzero", "gumbel"):
+        raise ValueError(f"search policy must be 'muzero' or 'gumbel', got {policy!r}")
+    if cfg.search.policy == policy:
+        return cfg
+    n = cfg.search.num_simulations
+    if policy == "muzero":
+        return dataclasses.replace(cfg, search=SearchConfig(policy="muzero", num_simulations=n), warmup=0.0)
+    return dataclasses.replace(cfg, search=dataclasses.replace(_CPU_SEARCH, num_simulations=n))
 
 
 def _fields(obj) -> dict[str, Any]:

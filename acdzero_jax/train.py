@@ -67,6 +67,11 @@ class TrainConfig:
     n_epochs: int = 2
     n_minibatches: int = 4
     lr: float = 3e-4
+    # Learning-rate schedule: "constant", or "linear" from ``lr`` to 0 over the run's optimiser
+    # steps (n_updates x n_epochs x n_minibatches; PureJaxRL's ``anneal_lr``). The step count lives
+    # in the optimiser state, so ``--resume`` continues the schedule exactly (``--total-steps`` on
+    # resume changes the run's length, hence the schedule from then on).
+    lr_schedule: str = "constant"
     max_grad_norm: float = 1.0
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -116,6 +121,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.ablate must be one of {ABLATIONS}, got {self.ablate!r}")
         if self.ablate and self.algo != "acdzero":
             raise ValueError(f"ablations apply to algo 'acdzero' only (got algo {self.algo!r})")
+        if self.ablate in ("no_dirichlet", "fixed_c1") and self.search.policy != "muzero":
+            raise ValueError(f"ablation {self.ablate!r} changes nothing under {self.search.policy!r} search (it has "
+                             "no Dirichlet noise and no c1); use the paper's search: --search muzero")
         if self.n_envs % self.n_minibatches:
             raise ValueError(f"n_envs ({self.n_envs}) must be divisible by n_minibatches ({self.n_minibatches})")
         for name in ("n_envs", "rollout_steps", "n_epochs", "n_minibatches", "total_env_steps"):
@@ -138,6 +146,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.red_shaping must be >= 0, got {self.red_shaping}")
         if not 0.0 <= self.team_credit <= 1.0:
             raise ValueError(f"TrainConfig.team_credit must be in [0, 1], got {self.team_credit}")
+        if self.lr_schedule not in ("constant", "linear"):
+            raise ValueError(f"TrainConfig.lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
         if self.value_loss not in ("huber", "mse"):
             raise ValueError(f"TrainConfig.value_loss must be 'huber' or 'mse', got {self.value_loss!r}")
 
@@ -414,6 +424,14 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
 # ---------------------------------------------------------------------------------------------
 # make_train
 # ---------------------------------------------------------------------------------------------
+def learning_rate(cfg: TrainConfig):
+    """``cfg.lr`` or its schedule over the run's optimiser steps (``TrainConfig.lr_schedule``)."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    n_steps = cfg.n_updates * cfg.n_epochs * cfg.n_minibatches
+    return optax.linear_schedule(cfg.lr, 0.0, n_steps)
+
+
 def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: CC4Env | None = None):
     """Returns ``(init, update, train)`` (and exposes ``collect``/``optimise``/``loss_fn`` on ``train``):
 
@@ -429,7 +447,8 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages, search_capacity=cfg.search_capacity,
                            search_overflow=cfg.search_overflow)
     vec = VecCC4(env or CC4Env(CC4Config()), cfg.n_envs)
-    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
+    lr = learning_rate(cfg)
+    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
     T, E, K = cfg.rollout_steps, cfg.n_envs, cfg.unroll_steps
 
     def init(key) -> RunnerState:
@@ -631,6 +650,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         runner, batch, stats = collect(runner.replace(key=k_next))
         params, opt_state, metrics = optimise(runner.params, runner.opt_state, batch, k_opt)
         metrics.update(stats)
+        metrics["lr"] = lr(runner.update * cfg.n_epochs * cfg.n_minibatches) if callable(lr) else jnp.float32(lr)
         return runner.replace(params=params, opt_state=opt_state, update=runner.update + 1), metrics
 
     def train(key, n_updates: int | None = None):
@@ -638,6 +658,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         return jax.lax.scan(lambda r, _: update(r), init(key), None, n)
 
     train.collect, train.optimise, train.loss_fn, train.grad_fn, train.networks = collect, optimise, loss_fn, grad_fn, nets
+    train.tx = tx  # the optimiser (its state: ``jax.vmap(train.tx.init)(params)``)
 
     return init, update, train
 

@@ -118,7 +118,7 @@ def main(argv=None):
         from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable, evaluate_cyborg
 
         try:
-            report = evaluate_cyborg(args, info)
+            report = evaluate_cyborg(act, args.episodes, args.seed)
         except CybORGUnavailable as e:
             print(f"error: {e}", file=sys.stderr)
             return 2

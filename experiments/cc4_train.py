@@ -57,15 +57,15 @@ def parse_args(argv=None):
 
 
 def build_config(args):
-    from acdzero_jax.config import TRAIN_PRESETS, apply_overrides
+    from acdzero_jax.config import TRAIN_PRESETS, apply_overrides, with_search_policy
 
     cfg = TRAIN_PRESETS[args.preset]
     if args.algo:
         cfg = dataclasses.replace(cfg, algo=args.algo)
+    if args.search:  # before the ablation, which may need the paper's search
+        cfg = with_search_policy(cfg, args.search)
     if args.ablate:
         cfg = dataclasses.replace(cfg, ablate=args.ablate)
-    if args.search:
-        cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, policy=args.search))
     if args.total_steps:
         cfg = dataclasses.replace(cfg, total_env_steps=args.total_steps)
     if args.devices is not None:

@@ -25,7 +25,9 @@ EVAL_EPISODES, EVAL_SEED = 100, 12345
 # ablation runs (full, no MCTS, no distillation, no Dirichlet, fixed c1) share a small budget of
 # 25,088 env-steps and are evaluated with the actor only (100 episodes of MuZero search at
 # evaluation take ~10 min each on 2 cores).
-_MZ = ["--preset", "cpu", "--search", "muzero", "--total-steps", "25088", "--seed", "0"]
+# They ran with the `cpu` preset's 30 % PPO warm-up (``--search muzero`` alone now gives the
+# paper's schedule, warm-up 0), kept here so that the suite re-makes the committed rows.
+_MZ = ["--preset", "cpu", "--search", "muzero", "--set", "warmup=0.3", "--total-steps", "25088", "--seed", "0"]
 
 
 def _baseline(algo, seed):

@@ -72,6 +72,27 @@ def test_unknown_config_key_is_reported(tmp_path, capsys):
     assert "unknown config key 'net.hiddne'" in err and "net.hidden" in err
 
 
+@pytest.mark.parametrize("preset", sorted(__import__("acdzero_jax.config", fromlist=["x"]).TRAIN_PRESETS))
+def test_search_switch_gives_a_valid_config_on_every_preset(preset):
+    """``--search muzero`` is the paper's search on any preset (pUCT, Dirichlet 0.3/0.25, dynamic
+    c1, no warm-up); ``--search gumbel`` the CPU presets' Gumbel search; ``--set`` still wins; and
+    the pUCT-only ablations are refused under Gumbel search with a message naming the fix."""
+    def cfg(*extra):
+        return cc4_train.build_config(cc4_train.parse_args(["--preset", preset, "--out", "x", *extra]))
+
+    mz = cfg("--search", "muzero").resolved()
+    s = mz.search
+    assert (s.policy, s.num_candidates, s.dirichlet_alpha, s.dirichlet_fraction, s.pb_c_base) == (
+        "muzero", 0, 0.3, 0.25, 19652.0)
+    assert mz.warmup == 0.0 and s.num_simulations == cfg().search.num_simulations
+    assert cfg("--search", "gumbel").resolved().search.policy == "gumbel"
+    assert cfg("--search", "muzero", "--set", "warmup=0.2").warmup == 0.2
+    assert cfg("--search", "muzero", "--ablate", "fixed_c1").resolved().search.pb_c_base is None
+    assert cfg("--search", "muzero", "--ablate", "no_dirichlet").resolved().search.dirichlet_fraction == 0.0
+    with pytest.raises(ValueError, match="--search muzero"):
+        cfg("--search", "gumbel", "--ablate", "no_dirichlet")
+
+
 def test_eval_flag_combinations_are_checked(capsys):
     with pytest.raises(SystemExit):
         cc4_eval.parse_args(["--policy", "sleep", "--search-explore"])

@@ -98,3 +98,82 @@ def test_stopped_ot_service_is_seen_on_the_true_state():
 
     stopped = cyborg_adapter.ot_stopped(env)
     assert stopped.sum() == 1 and C.host_name(int(np.nonzero(stopped)[0][0])) == name
+
+
+class _Unreadable:
+    """Stands in for the engine's state while the blue view runs: any access is an error."""
+
+    def __getattr__(self, name):
+        raise AssertionError(f"the blue view read the true state (.{name})")
+
+
+def _true_decoys(env) -> np.ndarray:
+    from acdzero_jax.envs.cc4 import constants as C
+
+    state = cyborg_adapter._state(env)
+    out = np.zeros((C.N_HOSTS, 4), bool)
+    for slot in range(C.N_HOSTS):
+        host = state.hosts.get(C.host_name(slot))
+        for p in (host.processes if host is not None else []):
+            k = cyborg_adapter.DECOY_BY_NAME.get(cyborg_adapter._name(p.name))
+            if k is not None and getattr(p, "decoy_type", None) is not None and p.decoy_type.name != "NONE":
+                out[slot, k] = True
+    return out
+
+
+@pytest.mark.cyborg
+def test_the_blue_view_never_reads_the_true_state():
+    """The view is built from the agents' observations only (spec §8.3b): with the engine's state
+    replaced by an object that raises on any access while the view runs, an episode of decoys,
+    Analyses and Restores goes through; and what the view knows agrees with the true state: every
+    decoy that appears is known at once, no decoy is known that never existed since the host's last
+    Restore, and Analyse finds only files that are on the host."""
+    _cyborg_or_skip()
+    from acdzero_jax.envs.cc4 import actions as A
+    from acdzero_jax.envs.cc4 import constants as C
+
+    env = cyborg_adapter.make_cyborg_env(seed=5)
+    ec = env.env.environment_controller
+
+    def blind(fn, *args):
+        real, ec.state = ec.state, _Unreadable()
+        try:
+            return fn(*args)
+        finally:
+            ec.state = real
+
+    obs, info = env.reset(seed=5)
+    view = cyborg_adapter.CybORGBlueView(env)
+    blind(view.reset, obs, info)
+    rng = np.random.default_rng(5)
+    prev = cum = _true_decoys(env)
+    n_decoys = n_analyses = 0
+    for step in range(150):
+        acts = []
+        for i in range(C.N_BLUE):
+            ok = np.nonzero(view.action_mask[i])[0]
+            verbs = A.ACTION_VERB[i, ok]
+            pick = ok[np.isin(verbs, (C.B_DECOY, C.B_ANALYSE, C.B_RESTORE))]
+            acts.append(rng.choice(pick if rng.random() < 0.8 else ok))
+        sent, ex, exd = view.submit(np.array(acts))
+        obs, rew, term, trunc, info = env.step({a: int(sent[i]) for i, a in enumerate(cyborg_adapter.AGENTS)})
+        bo = blind(view.after_step, obs, np.zeros((5, 8), bool), ex, exd)
+        true = _true_decoys(env)
+        for i in np.nonzero(ex)[0]:
+            verb, h = A.ACTION_VERB[i, exd[i]], A.ACTION_HOST[i, exd[i]]
+            if verb == C.B_RESTORE:
+                cum[h] = true[h]
+            if verb == C.B_ANALYSE:
+                files = {cyborg_adapter._name(f.name) for f in cyborg_adapter._state(env).hosts[C.host_name(h)].files}
+                # blue executes before red within a step (both engines), so red may add a file after
+                # the Analyse ran: what Analyse found is on the host, not necessarily all of it
+                assert not (view.found[h] & ~np.array(["cmd.sh" in files, "escalate.sh" in files])).any()
+                n_analyses += 1
+        cum = cum | true
+        known = np.asarray(bo.decoys)
+        assert not (true & ~prev & ~known).any(), f"step {step}: a new decoy is not known"
+        assert not (known & ~cum).any(), f"step {step}: a decoy is known that never existed"
+        n_decoys += int((true & ~prev).sum())
+        prev = true
+    assert n_decoys >= 5 and n_analyses >= 5, (n_decoys, n_analyses)
+    assert not np.asarray(bo.host_exists)[(C.HOST_SUBNET == C.CN) & (C.HOST_K >= 0)].any()

@@ -7,10 +7,14 @@ CybORG 4.0 is not on PyPI. Install it from its public repository into the same e
     pip install gym==0.26.2 gymnasium pettingzoo networkx pyyaml prettytable pygame "ray[rllib]"
 
 :class:`CybORGBlueView` turns an ``EnterpriseMAE`` environment into exactly the
-:class:`~acdzero_jax.envs.cc4.state.BlueObservation` our simulator produces, from what the
-original gives the blue agents: the BlueFlatWrapper vectors (phase, blocks, events, messages),
-the action masks, the hosts of their zones, the decoys they deployed and the files their
-Analyse actions found (read when those actions execute), and their own action bookkeeping. The
+:class:`~acdzero_jax.envs.cc4.state.BlueObservation` our simulator produces, only from what the
+original hands the blue agents (spec §8.3b): the BlueFlatWrapper vectors (phase, blocks, events,
+messages), the action masks (which hosts of their zones exist), each agent's raw observation
+(``CybORG.get_observation``) for the results of its own actions -- the decoy process a DeployDecoy
+created, the files an Analyse listed -- and its own action bookkeeping. It never reads the
+engine's state (tested with the state made unreadable); the evaluation metrics below
+(:func:`red_presence`, :func:`ot_stopped`) do, in their own path. Hosts outside the blue zones
+(the contractor network) are unknown to blue and observed as absent, as in our simulator. The
 flat and graph observation builders and the policies then run unchanged, and our action indices
 are CybORG's (the layout is the same, spec §8.3; padding indices are sent as Sleep).
 """
@@ -33,7 +37,7 @@ INSTALL_HINT = (
     "prettytable, pygame and 'ray[rllib]' (see the README, section 'Running on the original CybORG')."
 )
 AGENTS = [f"blue_agent_{i}" for i in range(C.N_BLUE)]
-DECOY_BY_NAME = {"apache2": 0, "tomcat.exe": 1, "tomcat": 1, "haraka": 2, "vsftpd": 3}
+DECOY_BY_NAME = {"apache2": 0, "tomcat.exe": 1, "tomcat": 1, "haraka": 2, "vsftpd": 3}  # service / process names
 
 
 def _name(x) -> str:
@@ -78,7 +82,8 @@ class CybORGBlueView:
     """Tracks what the blue team knows in a CybORG episode and exposes it as a BlueObservation."""
 
     def __init__(self, mae):
-        self.mae = mae
+        # the agents' own observations (CybORG's public API); nothing else of ``mae`` is kept
+        self._raw = mae.env.get_observation
 
     # -------------------------------------------------------------------------------------
     def reset(self, obs: dict, info: dict):
@@ -93,12 +98,6 @@ class CybORGBlueView:
         for i in range(C.N_BLUE):
             for idx in np.where(A.ACTION_VERB[i] == C.B_ANALYSE)[0]:
                 exists[A.ACTION_HOST[i, idx]] |= mask[i, idx]
-        state = _state(self.mae)
-        # CN hosts are not in any blue zone: existence from the true host list (no blue decision uses it)
-        names = set(state.hosts)
-        for slot in range(C.N_HOSTS):
-            if C.HOST_BLUE[slot] < 0:
-                exists[slot] = C.host_name(slot) in names
         self.host_exists = exists
         self.action = A.SLEEP_INDEX.copy()
         self.remaining = np.zeros(C.N_BLUE, np.int32)
@@ -106,6 +105,7 @@ class CybORGBlueView:
         self.analysed = np.zeros(C.N_HOSTS, bool)
         self.last = np.full((2, C.N_HOSTS), -1, np.int32)
         self.messages = np.zeros((C.N_BLUE, C.MESSAGE_BITS), bool)
+        self.decoys = np.zeros((C.N_HOSTS, 4), bool)
         self._parse(obs)
         return self.observation()
 
@@ -129,18 +129,27 @@ class CybORGBlueView:
     def after_step(self, obs: dict, messages: np.ndarray, executing, executed):
         self.t += 1
         self.messages = np.asarray(messages, bool)
-        state = _state(self.mae)
         for i in np.nonzero(executing)[0]:
             verb, host = A.ACTION_VERB[i, executed[i]], A.ACTION_HOST[i, executed[i]]
             if host < 0:
                 continue
-            if verb == C.B_ANALYSE:  # the files Analyse reports (read right after its step)
-                names = {_name(f.name) for f in state.hosts[C.host_name(host)].files}
+            if verb in (C.B_ANALYSE, C.B_DECOY):  # what the action returned to the agent
+                entry = self._raw(AGENTS[i]).get(C.host_name(host), {})
+                if not isinstance(entry, dict):
+                    entry = {}
+            if verb == C.B_ANALYSE:  # DensityScout + SigCheck list the host's files by name
+                names = {_name(f.get("File Name")) for f in entry.get("Files", [])}
                 self.found[host] = ("cmd.sh" in names, "escalate.sh" in names)
                 self.analysed[host] = True
-            elif verb == C.B_RESTORE:
+            elif verb == C.B_DECOY:  # a success returns the decoy's new process and its service name
+                for proc in entry.get("Processes", []):
+                    k = DECOY_BY_NAME.get(_name(proc.get("service_name")))
+                    if k is not None:
+                        self.decoys[host, k] = True
+            elif verb == C.B_RESTORE:  # the host is back to its snapshot: no files, no decoys
                 self.found[host] = False
                 self.analysed[host] = False
+                self.decoys[host] = False
                 self.last[:, host] = -1
         self._parse(obs)
         return self.observation()
@@ -164,15 +173,6 @@ class CybORGBlueView:
         step = self.t - 1
         self.last[0] = np.where(proc, step, self.last[0])
         self.last[1] = np.where(net, step, self.last[1])
-        decoys = np.zeros((C.N_HOSTS, 4), bool)
-        state = _state(self.mae)
-        for slot in np.nonzero(self.host_exists & (C.HOST_BLUE >= 0))[0]:
-            for p in state.hosts[C.host_name(slot)].processes:
-                if getattr(p, "decoy_type", None) is not None and p.decoy_type.name != "NONE":
-                    k = DECOY_BY_NAME.get(_name(p.name))
-                    if k is not None:
-                        decoys[slot, k] = True
-        self.decoys = decoys
 
     def observation(self):
         import jax.numpy as jnp
@@ -291,22 +291,14 @@ def cyborg_metrics(results) -> dict:
             "recoveries_per_episode": len(rec) / max(len(results), 1)}
 
 
-def evaluate_cyborg(args, info) -> dict:
-    """``cc4_eval --env cyborg``: the same JSON as on the JAX simulator (no reward breakdown)."""
+def evaluate_cyborg(act, episodes: int, seed: int) -> dict:
+    """``cc4_eval --env cyborg``: the same JSON as on the JAX simulator (no reward breakdown), for
+    the policy ``act`` that ``cc4_eval`` loaded (the one loading path of both engines)."""
     from acdzero_jax.evaluation import score_stats
 
     import_cyborg()
-    if args.policy:
-        from acdzero_jax.envs.cc4.policies import get_policy
-        from acdzero_jax.envs.cc4.rollout import policy_from_reference
-
-        act = policy_from_reference(get_policy(args.policy))
-    else:
-        from acdzero_jax.loading import load_act
-
-        act, _ = load_act(args.checkpoint, search=args.search, greedy=getattr(args, "greedy", False))
     t0 = time.time()
-    results = run_cyborg_episodes(act, args.episodes, args.seed, log=lambda m: print(m, flush=True))
+    results = run_cyborg_episodes(act, episodes, seed, log=lambda m: print(m, flush=True))
     report = score_stats([r["score"] for r in results])
     report["breakdown"] = {"note": "per-type breakdown is not computed on CybORG"}
     report["metrics"] = cyborg_metrics(results)

@@ -11,8 +11,8 @@ import pytest
 
 from acdzero_jax.config import TRAIN_PRESETS
 from acdzero_jax.networks import NETWORK_PRESETS
-from acdzero_jax.train import (TrainConfig, distill_kl, make_train, map_batch, ppo_clip_loss, semi_mdp_gae,
-                               unroll_targets)
+from acdzero_jax.train import (TrainConfig, distill_kl, learning_rate, make_train, map_batch, ppo_clip_loss,
+                               semi_mdp_gae, unroll_targets)
 
 
 class TestLossPieces(chex.TestCase):
@@ -99,6 +99,33 @@ def test_optimisation_lowers_the_loss_on_a_fixed_batch():
         params, opt_state, m = opt(params, opt_state, batch, jax.random.key(0))
         losses.append(float(m["loss"]))
     assert np.all(np.diff(losses) < 0), losses
+
+
+def test_linear_learning_rate_reaches_zero_at_the_end_of_the_run():
+    """``lr_schedule="linear"``: the step size falls from ``lr`` to 0 over the run's optimiser
+    steps (here 1 update x 1 epoch x 2 minibatches); past them the parameters stop moving, while
+    the constant schedule keeps moving them."""
+    cfg = dataclasses.replace(SMOKE, lr_schedule="linear", total_env_steps=SMOKE.steps_per_update)
+    sched = learning_rate(cfg)
+    assert float(sched(0)) == pytest.approx(cfg.lr) and float(sched(1)) == pytest.approx(cfg.lr / 2)
+    assert float(sched(2)) == 0.0 and learning_rate(SMOKE) == SMOKE.lr
+    runner = jax.jit(INIT)(jax.random.key(3))
+    runner, batch, _ = jax.jit(TRAIN.collect)(runner)
+
+    def moved_after_the_run(config):
+        _, _, train = make_train(config)
+        params = runner.params
+        opt_state = jax.vmap(train.tx.init)(params)
+        opt = jax.jit(train.optimise)
+        params, opt_state, _ = opt(params, opt_state, batch, jax.random.key(0))  # the run's 2 steps
+        before = params
+        params, _, _ = opt(params, opt_state, batch, jax.random.key(1))
+        return max(float(jnp.abs(a - b).max()) for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(before)))
+
+    assert moved_after_the_run(cfg) == 0.0
+    assert moved_after_the_run(dataclasses.replace(cfg, lr_schedule="constant")) > 0.0
+    with pytest.raises(ValueError, match="lr_schedule"):
+        TrainConfig(lr_schedule="cosine")
 
 
 def test_vmap_over_agents_equals_each_agent_alone():

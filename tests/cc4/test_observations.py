@@ -132,8 +132,9 @@ def test_no_red_leak():
 
 
 def test_what_blue_cannot_see_never_changes_an_observation():
-    """Spec §8.3b: services (the initial layout, reliabilities, OTService stopped) and red's
-    sessions and privileges are invisible; states differing only there observe identically."""
+    """Spec §8.3b: services (the initial layout, reliabilities, OTService stopped), red's sessions
+    and privileges, and which contractor-network hosts exist are invisible; states differing only
+    there observe identically (the whole BlueObservation, and both builders' outputs)."""
     state, _ = _obs(3)
     rng = np.random.default_rng(0)
     real = slice(0, C.SVC_D_APACHE)  # the real services; decoy columns are blue's own knowledge
@@ -143,12 +144,15 @@ def test_what_blue_cannot_see_never_changes_an_observation():
     base[:, real] ^= flip
     svc[:, real] = np.where(base[:, real], rng.integers(0, 101, svc[:, real].shape), -1)
     svc[np.nonzero(C.HOST_IS_OT)[0], C.SVC_OT] = -1  # every OTService stopped
-    other = state.replace(topo=state.topo.replace(base_services=jnp.asarray(base)),
+    exists = np.asarray(state.topo.host_exists).copy()
+    cn = np.nonzero((C.HOST_SUBNET == C.CN) & (C.HOST_K >= 0))[0]
+    exists[cn] ^= True
+    other = state.replace(topo=state.topo.replace(base_services=jnp.asarray(base), host_exists=jnp.asarray(exists)),
                           hosts=state.hosts.replace(svc=jnp.asarray(svc, state.hosts.svc.dtype)))
     other, _ = add_session(other, 1, slot_of(C.RZA, "server", 2), root=True)
     other, _ = add_session(other, 2, slot_of(C.OZA, "user", 1), root=False)
     assert not np.array_equal(np.asarray(other.hosts.svc), np.asarray(state.hosts.svc))
-    for f in (lambda s: FLAT(ENV.observe(s)), lambda s: GRAPH(ENV.observe(s))):
+    for f in (ENV.observe, lambda s: FLAT(ENV.observe(s)), lambda s: GRAPH(ENV.observe(s))):
         jax.tree.map(np.testing.assert_array_equal, f(state), f(other))
 
 

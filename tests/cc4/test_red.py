@@ -4,6 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import red as red_mod
 
 from .helpers import (add_session, force_red_action, full_topology, local, quiet_red, reset, set_host_state,
@@ -173,6 +174,32 @@ def test_impact_is_scored_whether_or_not_it_succeeds():
     state = set_host_state(_agent1(), 1, RZA_S0, C.H_R)
     s, ts = step(force_red_action(state, 1, C.R_IMP, slot=RZA_S0), quiet=True)
     assert float(ts.reward) == -1.0
+
+
+def test_impact_needs_its_source_session_alive_at_execution():
+    """Impact's StopService is a targeted local action: when blue (who executes first in a tick)
+    Restores the host of the Impact's source session, the Impact fails (it is still scored)."""
+    state, _ = reset(0)
+    state = quiet_red(full_topology(state))
+    src_host = slot_of(C.OZA, "user", 0)
+    state, src = add_session(state, 2, src_host, abstract=True)
+    state, _ = add_session(state, 2, OZA_S0, abstract=True, root=True)
+    state = set_host_state(state, 2, OZA_S0, C.H_R)
+    state = force_red_action(state, 2, C.R_IMP, slot=OZA_S0, session=src)
+    blue = int(C.SUBNET_BLUE[C.OZA])
+
+    def restore_now(s, slot):  # blue's Restore of ``slot`` executes this tick
+        b = s.blue
+        return s.replace(blue=b.replace(action=b.action.at[blue].set(A.action_index(blue, C.B_RESTORE, slot=slot)),
+                                        remaining=b.remaining.at[blue].set(1)))
+
+    s, ts = step(restore_now(state, src_host), quiet=True)
+    assert not (s.red.sess_alive[2] & (s.red.sess_host[2] == src_host)).any()  # the source is gone
+    assert int(s.hosts.svc[OZA_S0, C.SVC_OT]) >= 0 and int(ts.extras.impacts_success) == 0
+    assert int(ts.extras.impacts_executed) == 1
+    # restoring another host leaves the source alive: the Impact goes through
+    s, ts = step(restore_now(state, slot_of(C.OZA, "user", 1)), quiet=True)
+    assert int(s.hosts.svc[OZA_S0, C.SVC_OT]) == -1 and int(ts.extras.impacts_success) == 1
 
 
 def test_degrade_services():

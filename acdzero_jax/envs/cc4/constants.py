@@ -131,6 +131,9 @@ BLUE_ZONE = np.zeros((N_BLUE, N_SUBNETS), dtype=bool)
 for _i, _ss in enumerate(BLUE_SUBNETS):
     BLUE_ZONE[_i, list(_ss)] = True
 HOST_BLUE = np.where(HOST_K >= 0, SUBNET_BLUE[HOST_SUBNET], -1).astype(np.int32)  # defender of a slot
+# Slots whose existence blue can know (spec §8.3b): its zones' hosts (from the action masks), the
+# routers and the internet host. Contractor-network hosts are in no blue zone: observed as absent.
+HOST_BLUE_KNOWN = (HOST_BLUE >= 0) | (HOST_K < 0)
 HOST_RED_OWNER = SUBNET_RED[HOST_SUBNET].astype(np.int32)  # red agent whose zone holds the slot
 
 # ---------------------------------------------------------------------------------------------

@@ -82,7 +82,7 @@ class CC4Env:
             proc_event=state.hosts.proc_event, net_event=state.hosts.net_event,
             messages=state.blue.messages, action_mask=self.action_mask(state),
             busy=state.blue.remaining > 0, action=state.blue.action, remaining=state.blue.remaining,
-            host_exists=state.topo.host_exists,
+            host_exists=state.topo.host_exists & jnp.asarray(C.HOST_BLUE_KNOWN),
             decoys=state.hosts.svc[:, C.SVC_D_APACHE:] >= 0,
             found_cmd=state.blue.found_cmd, found_esc=state.blue.found_esc, analysed=state.blue.analysed,
             last_proc=state.blue.last_proc, last_net=state.blue.last_net,

@@ -15,15 +15,16 @@ Audit (every input -> where a blue agent gets it in the original):
 feature                                 source in CybORG CC4 (blue agent's view)
 ======================================  ===========================================================
 host node exists, server / user role    initial OSINT (``Interfaces``, ``System info``) of its
-                                        zone's hosts; the role is the hostname's
+                                        zone's hosts, equivalently its action mask; the role is
+                                        the hostname's (contractor hosts: unknown, never used)
 process / network event this step       BlueFlatWrapper event bits (spec §8.2)
 recency of past events                  the agent's memory of those bits (reset by its Restore)
 restoring / removing / analysing /      its own submitted action and its known duration (§3.3)
 decoying this host now
 analysed since its Restore              its own actions
 file nodes (cmd.sh / escalate.sh found) the raw result of its own Analyse
-port nodes (a decoy listening there)    the raw result of its own DeployDecoy (it names the decoy
-                                        process and service, hence the port); removed by its Restore
+port nodes (a decoy listening there)    the raw result of its own DeployDecoy (the new process and
+                                        its service name, hence the port); removed by its Restore
 subnet id, own-zone flag                the scenario layout in its observation (subnet one-hot)
 messages (8 bits per sender)            the message bits of the flat vector
 pair edges: blocked, policy says block  the flat vector's blocked-from and comms-policy rows

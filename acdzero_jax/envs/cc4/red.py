@@ -35,8 +35,10 @@ Documented choices where the original cannot be reproduced literally:
 * PIDs are not modelled: a session is removable by blue's Remove iff its creation raised a
   process event (SSHBruteForce always, SQLInjection with p = 0.95) and it is unprivileged. PID
   reuse after a Restore (spec §12) is ignored.
-* RedSessionCheck's ``sessions_count == 0`` early exit never triggers after an agent's first
-  session (the count is never decremented to 0 by Remove/Restore) and is not modelled.
+* RedSessionCheck's ``sessions_count == 0`` early exit is not modelled. The count rises with each
+  new session and falls when Remove's StopProcess kills one or a session is re-assigned to another
+  agent (Restore does not lower it), so it is 0 only when the agent holds no session at all, and
+  then the check has nothing to do either way.
 """
 from __future__ import annotations
 
@@ -298,9 +300,11 @@ def execute(red: RedState, hosts: HostState, topo: Topology, blocks, alive_at_st
     pick, _ = choose_uniform(on_h, u[:, 8])
     make_root = escalate[:, None] & (jnp.arange(on_h.shape[1])[None, :] == pick[:, None])
 
-    # Impact / DegradeServices need a privileged session on the host.
+    # Impact / DegradeServices need a privileged session on the host. Impact stops OTService through
+    # a targeted local action (StopService), which also needs its source session alive at execution
+    # (a Remove / Restore earlier in the tick kills it); DegradeServices has no such check.
     impact_executed = executed & (v == C.R_IMP)
-    imp_ok = run & (v == C.R_IMP) & has_root & svc[:, C.SVC_OT]
+    imp_ok = run & (v == C.R_IMP) & src_alive & has_root & svc[:, C.SVC_OT]
     deg_ok = run & (v == C.R_DEG) & has_root
 
     # Host effects (several agents may touch one host in a step: combine with scatters).

@@ -191,7 +191,7 @@ class BlueObservation:
     busy: chex.Array  # bool[B]: the agent's action is still running (submissions are discarded)
     action: chex.Array  # int32[B]: the agent's action in progress (or last executed), flat index
     remaining: chex.Array  # int32[B]: ticks before it executes (0 = idle)
-    host_exists: chex.Array  # bool[H]
+    host_exists: chex.Array  # bool[H]: hosts of the blue zones (action masks), routers, internet; CN unknown (False)
     decoys: chex.Array  # bool[H, 4]: decoys the defenders deployed (DeployDecoy's result names the decoy)
     found_cmd: chex.Array  # bool[H]
     found_esc: chex.Array  # bool[H]
