@@ -45,6 +45,7 @@ bench-full: $(STAMP)
 calibrate: $(STAMP)
 	$(PY) -m experiments.cc4_calibrate --policy sleep --episodes 200 --out results/calibrate_sleep.json
 	$(PY) -m experiments.cc4_calibrate --policy random --episodes 200 --out results/calibrate_random.json
+	$(PY) -m experiments.cc4_calibrate --policy random_unmasked --episodes 200 --out results/calibrate_random_unmasked.json
 
 clean-venv:
 	rm -rf $(VENV)
