@@ -33,10 +33,10 @@ PAPER = {"dqn_flat": (-606.20, None), "ppo_flat": (-597.28, None), "gcn_ppo": (-
          "acdzero": (-150.03, 19.85)}
 MAIN_ROWS = [("dqn_flat", "eval.json", "DQN (flat)"), ("ppo_flat", "eval.json", "PPO (flat)"),
              ("gcn_ppo", "eval.json", "GCN (graph PPO)"), ("acdzero", "eval.json", "ACDZero (distilled actor)"),
-             ("acdzero", "eval_search.json", "ACDZero (+ MCTS at deployment, temperature 0.1)"),
+             ("acdzero", "eval_search.json", "ACDZero (+ Gumbel MCTS at deployment, no root noise: argmax)"),
              ("acdzero", "eval_search_explore.json", "ACDZero (+ MCTS at deployment, exploring)"),
              ("acdzero_fast", "eval.json", "ACDZero, `cpu-fast` preset (distilled actor)"),
-             ("acdzero_fast", "eval_search.json", "ACDZero, `cpu-fast` (+ MCTS, temperature 0.1)"),
+             ("acdzero_fast", "eval_search.json", "ACDZero, `cpu-fast` (+ Gumbel MCTS, no root noise: argmax)"),
              ("acdzero_fast", "eval_search_explore.json", "ACDZero, `cpu-fast` (+ MCTS, exploring)")]
 ABLATION_ROWS = [
     ("acdzero_muzero", "eval.json", "ACDZero, MuZero search (full)"),
