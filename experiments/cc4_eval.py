@@ -1,7 +1,8 @@
 """Evaluate a checkpoint (or a reference policy) with the official CC4 protocol.
 
     python -m experiments.cc4_eval --checkpoint results/checkpoints/cpu-seed0 --episodes 100 --out eval.json
-    python -m experiments.cc4_eval --checkpoint DIR --search          # MCTS at temperature 0.1
+    python -m experiments.cc4_eval --checkpoint DIR --search          # acting with the search
+    python -m experiments.cc4_eval --policy blind_recover --episodes 5 --record episodes/   # + records
     python -m experiments.cc4_eval --policy sleep --episodes 100      # reference policies
     python -m experiments.cc4_eval --checkpoint DIR --blind           # the same policy without its alerts
     python -m experiments.cc4_eval --env cyborg --checkpoint DIR --episodes 10   # on the original CybORG
@@ -9,6 +10,8 @@
 Reports mean, std, standard error, min/max of the score (sum of the first 498 step rewards per
 episode, fresh topology each episode), its breakdown by type x zone x phase, and the metrics of
 ``acdzero_jax.evaluation`` (definitions in the README), as a printed table and JSON.
+``--record DIR`` also writes each episode's record (``acdzero_jax.episode``; one JSON per episode)
+for ``experiments.cc4_view``.
 """
 from __future__ import annotations
 
@@ -41,6 +44,8 @@ def parse_args(argv=None):
     p.add_argument("--batch", type=int, default=50, help="episodes in parallel per chunk (jax)")
     p.add_argument("--expect-algo", default=None, help="fail unless the checkpoint is this algorithm")
     p.add_argument("--out", default=None, help="write the report here (JSON)")
+    p.add_argument("--record", default=None, metavar="DIR",
+                   help="also write one episode record per episode here (for experiments.cc4_view)")
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error("--episodes must be >= 1")
@@ -51,15 +56,18 @@ def parse_args(argv=None):
     return a
 
 
-def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=None) -> dict:
+def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=None, record: str = "") -> dict:
     """Official-protocol report of ``act(obs, key)`` (or ``act(params, obs, key)`` with ``params``;
-    ``runner``: a compiled ``rollout.episode_runner`` to reuse)."""
+    ``runner``: a compiled ``rollout.episode_runner`` to reuse). ``record``: also keep each
+    episode's record (``acdzero_jax.episode``) under ``report["records"]``, labelled with it."""
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4.rollout import run_episodes_chunked
+    from acdzero_jax.episode import collect_for_record, records_from
     from acdzero_jax.evaluation import breakdown_dict, collect_for_metrics, metrics_from, score_stats
 
+    collect = (lambda ts: {**collect_for_metrics(ts), **collect_for_record(ts)}) if record else collect_for_metrics
     t0 = time.time()
-    chunks = run_episodes_chunked(CC4Env(), act, seed, episodes, batch, collect=collect_for_metrics,
+    chunks = run_episodes_chunked(CC4Env(), act, seed, episodes, batch, collect=collect,
                                   log=lambda m: print(m, flush=True), params=params, runner=runner)
     cat = lambda f: np.concatenate([f(c) for c in chunks])  # noqa: E731
     collected = {key: cat(lambda c: c.collected[key]) for key in chunks[0].collected}
@@ -68,7 +76,41 @@ def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=
                                          cat(lambda c: c.restore_cost))
     report["metrics"] = metrics_from(collected)
     report["wall_seconds"] = time.time() - t0
+    if record:
+        report["records"] = records_from(collected, cat(lambda c: c.score), engine="jax", source=record, seed=seed)
     return report
+
+
+def load_policy(args):
+    """``(act, info, title)`` for ``--checkpoint`` / ``--policy`` with ``--search``, ``--greedy``,
+    ``--blind``...: the one loading path of every engine (``CheckpointError`` / ``ValueError``)."""
+    if args.policy:
+        from acdzero_jax.envs.cc4.policies import get_policy
+        from acdzero_jax.envs.cc4.rollout import policy_from_reference
+
+        act, info, title = policy_from_reference(get_policy(args.policy)), {"policy": args.policy}, args.policy
+    else:
+        from acdzero_jax.loading import load_act
+
+        act, info = load_act(args.checkpoint, search=args.search, expect_algo=args.expect_algo,
+                             greedy=args.greedy, search_explore=args.search_explore)
+        mode = ("search (exploring)" if args.search_explore else "search") if args.search else (
+            "greedy actor" if args.greedy else "actor")
+        title = f"{args.checkpoint} ({info['algo']}, {mode})"
+    if args.blind:
+        from acdzero_jax.envs.cc4.rollout import blinded
+
+        act, title = blinded(act), title + " [blinded]"
+    return act, info, title
+
+
+def evaluate(act, title: str, args) -> dict:
+    """The report of ``act`` on ``args.env`` (records under ``report["records"]`` with ``--record``)."""
+    if args.env == "cyborg":
+        from acdzero_jax.envs.cyborg_adapter import evaluate_cyborg
+
+        return evaluate_cyborg(act, args.episodes, args.seed, record=title if args.record else "")
+    return evaluate_jax(act, args.episodes, args.seed, args.batch, record=title if args.record else "")
 
 
 def print_report(rep: dict, title: str):
@@ -93,37 +135,25 @@ def main(argv=None):
     from acdzero_jax.checkpoint import CheckpointError
 
     try:
-        if args.policy:
-            from acdzero_jax.envs.cc4.policies import get_policy
-            from acdzero_jax.envs.cc4.rollout import policy_from_reference
-
-            act, info, title = policy_from_reference(get_policy(args.policy)), {"policy": args.policy}, args.policy
-        else:
-            from acdzero_jax.loading import load_act
-
-            act, info = load_act(args.checkpoint, search=args.search, expect_algo=args.expect_algo,
-                                 greedy=args.greedy, search_explore=args.search_explore)
-            mode = ("search (exploring)" if args.search_explore else "search") if args.search else (
-                "greedy actor" if args.greedy else "actor")
-            title = f"{args.checkpoint} ({info['algo']}, {mode})"
+        act, info, title = load_policy(args)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.blind:
-        from acdzero_jax.envs.cc4.rollout import blinded
-
-        act, title = blinded(act), title + " [blinded]"
     print(f"evaluating {title} on {args.env} for {args.episodes} episodes (seed {args.seed})", flush=True)
-    if args.env == "cyborg":
-        from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable, evaluate_cyborg
+    from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable
 
-        try:
-            report = evaluate_cyborg(act, args.episodes, args.seed)
-        except CybORGUnavailable as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-    else:
-        report = evaluate_jax(act, args.episodes, args.seed, args.batch)
+    try:
+        report = evaluate(act, title, args)
+    except CybORGUnavailable as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    records = report.pop("records", None)
+    if records is not None:
+        from acdzero_jax.episode import write_records
+
+        paths = write_records(args.record, records)
+        print(f"wrote {len(paths)} episode records to {args.record}/ (view: python -m experiments.cc4_view "
+              f"--record {paths[0]} --out episode.html)")
     report.update({"env": args.env, "seed": args.seed, "search": args.search,
                    "search_explore": args.search_explore, "greedy": args.greedy, "blind": args.blind, "red": args.red,
                    "source": args.checkpoint or f"policy:{args.policy}",

@@ -137,3 +137,21 @@ def test_reference_policies_and_blinding_from_the_command_line(tmp_path):
         assert rep["algo"] == extra[1] and rep["blind"] == ("--blind" in extra) and rep["score_mean"] < 0
     with pytest.raises(SystemExit):
         cc4_eval.parse_args(["--policy", "sleep", "--blind", "--env", "cyborg"])
+
+
+def test_episode_records_and_the_viewer_from_the_command_line(tmp_path, capsys):
+    from experiments import cc4_view
+
+    rec_dir = tmp_path / "episodes"
+    assert cc4_eval.main(["--policy", "blind_recover", "--episodes", "2", "--batch", "2", "--seed", "5",
+                          "--record", str(rec_dir), "--out", str(tmp_path / "eval.json")]) == 0
+    scores = json.loads((tmp_path / "eval.json").read_text())["scores"]
+    rec = json.loads((rec_dir / "episode_0001.json").read_text())
+    assert rec["score"] == scores[1] and rec["source"] == "blind_recover"
+    assert "records" not in json.loads((tmp_path / "eval.json").read_text())
+    out = tmp_path / "view.html"
+    assert cc4_view.main(["--record", str(rec_dir / "episode_0001.json"), "--out", str(out),
+                          "--png", str(tmp_path / "view.png")]) == 0
+    assert out.stat().st_size > 50_000 and (tmp_path / "view.png").exists()
+    assert cc4_view.main(["--record", str(tmp_path / "missing.json"), "--out", str(out)]) == 2
+    assert "not found" in capsys.readouterr().err

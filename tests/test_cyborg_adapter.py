@@ -177,3 +177,20 @@ def test_the_blue_view_never_reads_the_true_state():
         prev = true
     assert n_decoys >= 5 and n_analyses >= 5, (n_decoys, n_analyses)
     assert not np.asarray(bo.host_exists)[(C.HOST_SUBNET == C.CN) & (C.HOST_K >= 0)].any()
+
+
+@pytest.mark.cyborg
+def test_episode_record_and_viewer_on_cyborg(tmp_path):
+    """``cc4_view --env cyborg`` records an episode of the original: its score is the official
+    loop's, and the page is written."""
+    _cyborg_or_skip()
+    from acdzero_jax.episode import load_record
+    from experiments import cc4_view
+
+    out, rec_path = tmp_path / "e.html", tmp_path / "e.json"
+    assert cc4_view.main(["--env", "cyborg", "--policy", "sleep", "--seed", "1000", "--out", str(out),
+                          "--save-record", str(rec_path)]) == 0
+    rec = load_record(rec_path)
+    assert rec["engine"] == "cyborg" and rec["score"] == -8216.0  # reference.json, sleep, seed 1000
+    assert any(rec["truth"]["red_user"][t] or rec["truth"]["red_root"][t] for t in range(rec["T"]))
+    assert out.stat().st_size > 50_000

@@ -216,9 +216,17 @@ def ot_stopped(mae) -> np.ndarray:
     return out
 
 
-def run_cyborg_episodes(act, episodes: int, seed: int, log=print):
+def host_existence(mae) -> np.ndarray:
+    """True state: which host slots exist this episode (contractor hosts included; reports only)."""
+    names = set(_state(mae).hosts)
+    return np.array([C.host_name(s) in names for s in range(C.N_HOSTS)])
+
+
+def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool = False):
     """Official protocol on CybORG (the loop of its evaluation.py) with a policy
-    ``act(obs: BlueObservation, key) -> (flat actions, messages)``; per-episode results."""
+    ``act(obs: BlueObservation, key) -> (flat actions, messages)``; per-episode results. With
+    ``record``, each result also carries ``"steps"``: the per-step fields of
+    ``acdzero_jax.episode.collect_for_record`` (the reward by type is not computed on CybORG: zeros)."""
     import jax
 
     env = make_cyborg_env(seed=seed)
@@ -232,6 +240,7 @@ def run_cyborg_episodes(act, episodes: int, seed: int, log=print):
         bo = view.reset(obs, info)
         rewards, red_any, red_root, exists, impacts, rec = [], [], [], [], [], []
         prev_any = np.zeros(C.N_HOSTS, bool)
+        steps, topology = [], host_existence(env) if record else None
         for step in range(C.EPISODE_STEPS):
             key, k = jax.random.split(key)
             actions, messages = jax.device_get(act_j(bo, k))
@@ -248,13 +257,26 @@ def run_cyborg_episodes(act, episodes: int, seed: int, log=print):
                     rec.append((bool(prev_any[h]), bool(now_any[h])))
             prev_any = now_any
             red_any.append(now_any), red_root.append(now_root), exists.append(view.host_exists.copy())
-            impacts.append(int(ot_stopped(env).sum()))
+            stopped = ot_stopped(env)
+            impacts.append(int(stopped.sum()))
+            if record:
+                verbs = A.ACTION_VERB[np.arange(C.N_BLUE), executed]
+                steps.append({
+                    "reward": mean(rew.values()), "phase": view.phase,
+                    "reward_by_type": np.zeros((3, C.N_SUBNETS)), "events_by_type": np.zeros((3, C.N_SUBNETS), int),
+                    "restore_cost": 0.0, "red_user": now_any & ~now_root, "red_root": now_root, "impacted": stopped,
+                    "topology": topology, "decoys": view.decoys.copy(), "blocks": view.blocks.copy(),
+                    "proc_event": view.proc.copy(), "net_event": view.net.copy(), "action": view.action.copy(),
+                    "remaining": view.remaining.copy(), "exec_verb": np.where(executing, verbs, C.B_SLEEP),
+                    "exec_host": np.where(executing, A.ACTION_HOST[np.arange(C.N_BLUE), executed], -1)})
             if done:
                 break
             rewards.append(mean(rew.values()))
         results.append({"score": float(sum(rewards)), "rewards": rewards, "red_any": np.array(red_any),
                         "red_root": np.array(red_root), "exists": np.array(exists), "recoveries": rec,
                         "ot_stopped": impacts, "seconds": time.time() - t0})
+        if record:
+            results[-1]["steps"] = {k: np.stack([np.asarray(st[k]) for st in steps]) for k in steps[0]}
         if log:
             log(f"  [{ep + 1}/{episodes} episodes] score {results[-1]['score']:.0f} ({results[-1]['seconds']:.0f}s)")
     return results
@@ -291,17 +313,23 @@ def cyborg_metrics(results) -> dict:
             "recoveries_per_episode": len(rec) / max(len(results), 1)}
 
 
-def evaluate_cyborg(act, episodes: int, seed: int) -> dict:
+def evaluate_cyborg(act, episodes: int, seed: int, record: str = "") -> dict:
     """``cc4_eval --env cyborg``: the same JSON as on the JAX simulator (no reward breakdown), for
-    the policy ``act`` that ``cc4_eval`` loaded (the one loading path of both engines)."""
+    the policy ``act`` that ``cc4_eval`` loaded (the one loading path of both engines); with
+    ``record`` (a label), the episodes' records under ``report["records"]``."""
     from acdzero_jax.evaluation import score_stats
 
     import_cyborg()
     t0 = time.time()
-    results = run_cyborg_episodes(act, episodes, seed, log=lambda m: print(m, flush=True))
+    results = run_cyborg_episodes(act, episodes, seed, log=lambda m: print(m, flush=True), record=bool(record))
     report = score_stats([r["score"] for r in results])
     report["breakdown"] = {"note": "per-type breakdown is not computed on CybORG"}
     report["metrics"] = cyborg_metrics(results)
     report["wall_seconds"] = time.time() - t0
     report["env_steps_per_s"] = sum(len(r["rewards"]) + 1 for r in results) / report["wall_seconds"]
+    if record:
+        from acdzero_jax.episode import make_record
+
+        report["records"] = [make_record(r["steps"], n, r["score"], engine="cyborg", source=record, seed=seed)
+                             for n, r in enumerate(results)]
     return report

@@ -160,6 +160,7 @@ class CC4Env:
             host_red_user=red_user, host_red_root=red_root,
             host_impacted=state.topo.base_services[:, C.SVC_OT] & (hosts.svc[:, C.SVC_OT] < 0),
             host_degraded=((hosts.svc >= 0) & (hosts.svc < 100)).any(1),
+            host_exists=state.topo.host_exists,
             red_sessions=red.sess_alive.sum(1).astype(jnp.int32), red_active=red.active,
             red_actions_dropped=dropped.sum().astype(jnp.int32), session_overflow=overflow,
         )
@@ -182,6 +183,7 @@ class CC4Env:
             blue_exec_verb=jnp.zeros(C.N_BLUE, jnp.int32), blue_exec_host=jnp.full(C.N_BLUE, -1, jnp.int32),
             blue_exec_had_red=zb, blue_exec_red_left=zb,
             host_red_user=zh, host_red_root=zh, host_impacted=zh, host_degraded=zh,
+            host_exists=state.topo.host_exists,
             red_sessions=state.red.sess_alive.sum(1).astype(jnp.int32), red_active=state.red.active,
             red_actions_dropped=jnp.int32(0), session_overflow=jnp.int32(0),
         )

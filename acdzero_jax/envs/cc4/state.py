@@ -221,6 +221,7 @@ class StepInfo:
     host_red_root: chex.Array  # bool[H]: >= 1 privileged red session
     host_impacted: chex.Array  # bool[H]: OTService present in the snapshot and stopped
     host_degraded: chex.Array  # bool[H]: some active service below 100 reliability
+    host_exists: chex.Array  # bool[H]: the episode's true topology (contractor hosts included)
     red_sessions: chex.Array  # int32[R]: live sessions per red agent
     red_active: chex.Array  # bool[R]
     red_actions_dropped: chex.Array  # int32[]: red actions dropped (stale source session)
