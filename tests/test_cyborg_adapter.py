@@ -194,3 +194,21 @@ def test_episode_record_and_viewer_on_cyborg(tmp_path):
     assert rec["engine"] == "cyborg" and rec["score"] == -8216.0  # reference.json, sleep, seed 1000
     assert any(rec["truth"]["red_user"][t] or rec["truth"]["red_root"][t] for t in range(rec["T"]))
     assert out.stat().st_size > 50_000
+
+
+@pytest.mark.cyborg
+def test_a_policy_written_for_the_original_runs_unchanged_on_both():
+    """The same function of (observations, infos) drives CybORG's EnterpriseMAE and our
+    PettingZoo env: same spaces, same mask lengths, same step signature."""
+    _cyborg_or_skip()
+    from acdzero_jax.envs.cc4.pettingzoo import parallel_env
+    from tests.test_pettingzoo import original_style_policy
+
+    for env in (cyborg_adapter.make_cyborg_env(seed=2), parallel_env(seed=2)):
+        obs, infos = env.reset(seed=2)
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            obs, rew, term, trunc, infos = env.step(original_style_policy(obs, infos, rng))
+            assert set(rew) >= set(cyborg_adapter.AGENTS)
+        assert [np.asarray(obs[a]).shape for a in cyborg_adapter.AGENTS] == [(92,)] * 4 + [(210,)]
+        assert [len(infos[a]["action_mask"]) for a in cyborg_adapter.AGENTS] == [82] * 4 + [242]
