@@ -155,3 +155,19 @@ def test_episode_records_and_the_viewer_from_the_command_line(tmp_path, capsys):
     assert out.stat().st_size > 50_000 and (tmp_path / "view.png").exists()
     assert cc4_view.main(["--record", str(tmp_path / "missing.json"), "--out", str(out)]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # a smoke ACDZero run and two search compilations (~3 min on 2 cores)
+def test_search_advantage_pairs_the_search_and_the_actor(tmp_path, trained_baseline):
+    from experiments import search_advantage
+
+    run = trained_baseline("acdzero")
+    out = tmp_path / "sa.json"
+    assert search_advantage.main(["--checkpoint", str(run), "--episodes", "2", "--starts", "490", "494",
+                                  "--horizons", "3", "--out", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert set(rep["summary"]) == {"3", "to_end"} and rep["summary"]["3"]["n"] == 4
+    row = next(r for r in rep["rows"] if r["start"] == 494 and r["horizon"] == "to_end")
+    assert row["steps"] == 4  # only the scored steps (the first 498) count to the end
+    with pytest.raises(SystemExit):
+        search_advantage.parse_args(["--checkpoint", str(run), "--seed", "12345", "--out", str(out)])

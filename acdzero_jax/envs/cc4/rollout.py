@@ -113,3 +113,21 @@ def run_episodes(env: CC4Env, act: ActFn, key: jax.Array, n_episodes: int,
     rewards, rb, eb, rc, collected = jax.vmap(one)(jax.random.split(key, n_episodes))
     return EpisodeResults(rewards=rewards, score=episode_score(rewards), reward_breakdown=rb, event_breakdown=eb,
                           restore_cost=rc, collected=collected)
+
+
+def play(env: CC4Env, act: ActFn, state, ts, keys: jax.Array):
+    """Continue one episode from ``(state, ts)`` for ``len(keys)`` steps (one key per step, split
+    into the policy's and the environment's halves, as :func:`run_episodes` does). Returns
+    ``(state, ts, rewards float32[n])``; steps after the episode's end add reward 0. Jit- and
+    vmap-compatible: calling it twice with the same ``keys`` and two policies gives paired
+    rollouts with common random numbers."""
+    def body(carry, k):
+        state, ts, done = carry
+        k_act, k_env = jax.random.split(k)
+        actions, messages = act(ts.observation, k_act)
+        state, ts = env.step(state, actions, messages, k_env)
+        reward = jnp.where(done, 0.0, ts.reward)
+        return (state, ts, done | ts.last()), reward
+
+    (state, ts, _), rewards = jax.lax.scan(body, (state, ts, ts.last()), keys)
+    return state, ts, rewards
