@@ -81,12 +81,26 @@ def load_state(run_dir: str | Path, template, obs: dict | None = None):
     _check_obs(d, meta, obs)
     target = jax.device_get(_keys_to_data(template))
     try:
-        state = serialization.from_bytes(target, (d / "state.msgpack").read_bytes())
+        raw = serialization.msgpack_restore((d / "state.msgpack").read_bytes())
+        state = serialization.from_state_dict(target, _fill_step_diagnostics(raw, serialization.to_state_dict(target)))
     except Exception as e:  # structure / shape mismatch
         raise CheckpointError(f"{d}: checkpoint does not match this configuration ({e})") from e
     _check_shapes(target, state, str(d))
     state = state.replace(key=jax.random.wrap_key_data(np.asarray(state.key)))
     return jax.tree.map(lambda x: x, state), meta
+
+
+def _fill_step_diagnostics(raw: dict, target: dict) -> dict:
+    """Checkpoints written before a diagnostic field was added to ``StepInfo`` (the last step's
+    ``timestep.extras``, which training never reads and the next step overwrites) restore with
+    that field taken from the template; anything else missing is still a mismatch."""
+    ts, want = raw.get("timestep"), target.get("timestep")
+    if isinstance(ts, dict) and isinstance(ts.get("extras"), dict) and isinstance(want, dict):
+        extras = dict(ts["extras"])
+        for k, v in want.get("extras", {}).items():
+            extras.setdefault(k, v)
+        raw = {**raw, "timestep": {**ts, "extras": extras}}
+    return raw
 
 
 def _check_shapes(want, got, where: str):

@@ -18,6 +18,13 @@ def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
                  "checkpoint/state.msgpack"):
         assert (full / name).exists(), name
     assert _train(part, "--total-steps", "32") == 0
+    # a checkpoint from before a diagnostic StepInfo field existed still resumes, exactly
+    from flax import serialization
+
+    path = part / "checkpoint" / "state.msgpack"
+    raw = serialization.msgpack_restore(path.read_bytes())
+    del raw["timestep"]["extras"]["host_exists"]
+    path.write_bytes(serialization.msgpack_serialize(raw))
     assert _train(part, "--total-steps", "64", "--resume") == 0
     assert (full / "policy.msgpack").read_bytes() == (part / "policy.msgpack").read_bytes()
     rows = [json.loads(l) for l in (part / "metrics.jsonl").read_text().splitlines()]
