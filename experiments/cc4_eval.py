@@ -127,26 +127,29 @@ def print_report(rep: dict, title: str):
               + f", restore cost {b['restore_cost']:.1f}")
 
 
-def main(argv=None):
-    args = parse_args(argv)
+def load_and_evaluate(args):
+    """``(report, info, title)`` of ``args``' policy on its engine, or ``None`` after printing a
+    clear error (a bad checkpoint, a wrong flag combination, CybORG missing)."""
+    from acdzero_jax.checkpoint import CheckpointError
+    from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable
     from acdzero_jax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
-    from acdzero_jax.checkpoint import CheckpointError
-
     try:
         act, info, title = load_policy(args)
-    except (CheckpointError, ValueError) as e:
+        print(f"evaluating {title} on {args.env} for {args.episodes} episodes (seed {args.seed})", flush=True)
+        return evaluate(act, title, args), info, title
+    except (CheckpointError, ValueError, CybORGUnavailable) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(f"evaluating {title} on {args.env} for {args.episodes} episodes (seed {args.seed})", flush=True)
-    from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable
+        return None
 
-    try:
-        report = evaluate(act, title, args)
-    except CybORGUnavailable as e:
-        print(f"error: {e}", file=sys.stderr)
+
+def main(argv=None):
+    args = parse_args(argv)
+    done = load_and_evaluate(args)
+    if done is None:
         return 2
+    report, info, title = done
     records = report.pop("records", None)
     if records is not None:
         from acdzero_jax.episode import write_records

@@ -64,23 +64,13 @@ def main(argv=None):
             print(f"error: {e}", file=sys.stderr)
             return 2
     else:
-        from acdzero_jax.checkpoint import CheckpointError
-        from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable
-        from acdzero_jax.runtime import enable_compilation_cache
-        from experiments.cc4_eval import evaluate, load_policy
+        from experiments.cc4_eval import load_and_evaluate
 
-        enable_compilation_cache()
-        try:
-            act, _, title = load_policy(args)
-        except (CheckpointError, ValueError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
         args.record = True  # evaluate() keeps the records
-        try:
-            report = evaluate(act, title, args)
-        except CybORGUnavailable as e:
-            print(f"error: {e}", file=sys.stderr)
+        done = load_and_evaluate(args)
+        if done is None:
             return 2
+        report = done[0]
         rec = report["records"][args.episode]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -72,7 +72,8 @@ def main(argv=None):
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    env, T = CC4Env(), CC4Env().config.episode_length
+    env = CC4Env()
+    T = env.config.episode_length
     L = T - args.starts[0]  # branch length: to the end of the episode from the first start
     t0 = time.time()
 
