@@ -106,6 +106,9 @@ class Decision:
     search_policy: chex.Array  # f32[B, 5, A] (the actor's own policy when no search runs)
     value: chex.Array  # f32[B, 5]: critic value (scaled)
     deferred: chex.Array  # bool[B, 5]: idle, but beyond the search capacity: waits a step (Sleep)
+    # diagnostics of the search (where it ran; the actor's own values elsewhere)
+    root_value: chex.Array  # f32[B, 5]: the search's value at the root (scaled; = value without search)
+    search_differs: chex.Array  # bool[B, 5]: the search's choice is not the actor's most likely action
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,19 +170,22 @@ class ACDZeroAgents:
             action = jax.lax.cond(
                 act_with_search, lambda: out.action,
                 lambda: jax.random.categorical(k_actor, out.prior_logits, -1).astype(jnp.int32))
-            weights, value = out.action_weights, out.prior_value
+            weights, value, root_value = out.action_weights, out.prior_value, out.root_value
             logp = jnp.take_along_axis(jax.nn.log_softmax(out.prior_logits, -1), action[..., None], -1)[..., 0]
+            differs = out.action != jnp.argmax(out.prior_logits, -1)
         else:
             act = actor_policy(self.networks)
             action, logits, value = map_agents(self.networks, lambda p, o, v, k: act(p, o, v, k, greedy=not train),
                                                params, per_agent(views), per_agent(valid), keys)
             weights = jax.nn.softmax(logits, -1)
             logp = jnp.take_along_axis(jax.nn.log_softmax(logits, -1), action[..., None], -1)[..., 0]
-        action, weights, logp, value = (per_agent(x) for x in (action, weights, logp, value))
+            root_value, differs = value, jnp.zeros(action.shape, bool)
+        action, weights, logp, value, root_value, differs = (
+            per_agent(x) for x in (action, weights, logp, value, root_value, differs))
         action = jnp.where(decision, action, G.SLEEP_ACTION)
         return Decision(flat_actions=G.graph_to_flat(action), messages=self._messages(obs), action=action,
                         decision=decision, valid=valid, behaviour_logp=logp, search_policy=weights, value=value,
-                        deferred=idle & ~decision)
+                        deferred=idle & ~decision, root_value=root_value, search_differs=differs & decision)
 
     def search_batch(self, n: int) -> int:
         """Environments searched per agent and step out of ``n`` (``ceil(search_capacity * n)``)."""
@@ -204,7 +210,8 @@ class ACDZeroAgents:
     def _search_all(self, params, views, valid, keys, train: bool):
         out = self._search_views(params, views, valid, keys, train)
         return _SearchResult(action=out.action, action_weights=out.action_weights, prior_logits=out.prior_logits,
-                             prior_value=out.prior_value, searched=jnp.ones(valid.shape[:2], bool))
+                             prior_value=out.prior_value, root_value=out.root_value,
+                             searched=jnp.ones(valid.shape[:2], bool))
 
     def _search_first(self, params, views, valid, decision, keys, train: bool, m: int):
         """Search each agent's first ``m`` deciding environments (the others count as not searched)."""
@@ -226,6 +233,7 @@ class ACDZeroAgents:
         uniform = valid / jnp.maximum(valid.sum(-1, keepdims=True), 1)
         return _SearchResult(action=scatter(out.action), action_weights=scatter(out.action_weights, uniform),
                              prior_logits=scatter(out.prior_logits), prior_value=scatter(out.prior_value),
+                             root_value=scatter(out.root_value),
                              searched=searched)
 
     def act(self, params, obs: BlueObservation, key, search: bool = False, greedy: bool = False,
@@ -250,4 +258,5 @@ class _SearchResult:
     action_weights: chex.Array  # f32[5, B, A]: pi_mcts (uniform over valid actions where not searched)
     prior_logits: chex.Array  # f32[5, B, A]: masked actor logits (zero where not searched)
     prior_value: chex.Array  # f32[5, B]
+    root_value: chex.Array  # f32[5, B]: the search's value at the root
     searched: chex.Array  # bool[5, B]: a decision was searched (the others are busy or deferred)

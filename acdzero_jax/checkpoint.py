@@ -82,7 +82,7 @@ def load_state(run_dir: str | Path, template, obs: dict | None = None):
     target = jax.device_get(_keys_to_data(template))
     try:
         raw = serialization.msgpack_restore((d / "state.msgpack").read_bytes())
-        state = serialization.from_state_dict(target, _fill_step_diagnostics(raw, serialization.to_state_dict(target)))
+        state = serialization.from_state_dict(target, _fill_added_fields(raw, serialization.to_state_dict(target)))
     except Exception as e:  # structure / shape mismatch
         raise CheckpointError(f"{d}: checkpoint does not match this configuration ({e})") from e
     _check_shapes(target, state, str(d))
@@ -90,16 +90,31 @@ def load_state(run_dir: str | Path, template, obs: dict | None = None):
     return jax.tree.map(lambda x: x, state), meta
 
 
-def _fill_step_diagnostics(raw: dict, target: dict) -> dict:
-    """Checkpoints written before a diagnostic field was added to ``StepInfo`` (the last step's
-    ``timestep.extras``, which training never reads and the next step overwrites) restore with
-    that field taken from the template; anything else missing is still a mismatch."""
+# Fields added to the state after checkpoints were written, restored from the template: none of
+# them changes what the run does from there (``_fill_added_fields``).
+_ADDED_RED_FIELDS = ("team", "hostname_known")
+
+
+def _fill_added_fields(raw: dict, target: dict) -> dict:
+    """Checkpoints written before a field was added restore with that field taken from the template:
+    * diagnostic fields of ``StepInfo`` (the last step's ``timestep.extras``, which training never
+      reads and the next step overwrites);
+    * ``RedState.team`` and ``RedState.hostname_known``: every run before them played the
+      FiniteStateRedAgent (team 0, the template's), whose decisions never read hostname_known.
+    Anything else missing is still a mismatch."""
     ts, want = raw.get("timestep"), target.get("timestep")
     if isinstance(ts, dict) and isinstance(ts.get("extras"), dict) and isinstance(want, dict):
         extras = dict(ts["extras"])
         for k, v in want.get("extras", {}).items():
             extras.setdefault(k, v)
         raw = {**raw, "timestep": {**ts, "extras": extras}}
+    env, want_env = raw.get("env_state"), target.get("env_state")
+    if isinstance(env, dict) and isinstance(env.get("red"), dict) and isinstance(want_env, dict):
+        red = dict(env["red"])
+        for k in _ADDED_RED_FIELDS:
+            if k not in red and k in want_env.get("red", {}):
+                red[k] = want_env["red"][k]
+        raw = {**raw, "env_state": {**env, "red": red}}
     return raw
 
 

@@ -20,7 +20,7 @@ import optax
 from flax import struct
 
 from acdzero_jax.agent import summary_messages
-from acdzero_jax.envs.cc4 import CC4Env
+from acdzero_jax.envs.cc4 import CC4Config, CC4Env
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import obs_graph as G
 from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZE, flat_observation
@@ -83,7 +83,7 @@ def make_dqn_train(cfg, env: CC4Env | None = None):
     """``(init, update)`` for DQN; ``cfg`` is a TrainConfig with ``algo == 'dqn_flat'``."""
     d: DQNConfig = cfg.dqn
     E, T = cfg.n_envs, cfg.rollout_steps
-    vec = VecCC4(env or CC4Env(), E)
+    vec = VecCC4(env or CC4Env(CC4Config(red_team=cfg.red_team)), E)
     net = QNet(d.hidden)
     tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
     total = cfg.total_env_steps

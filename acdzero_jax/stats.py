@@ -90,7 +90,7 @@ def welch_tost(mean_a, sd_a, n_a, mean_b, sd_b, n_b, margin: float, alpha: float
     df = (va + vb) ** 2 / ((va ** 2) / max(n_a - 1, 1) + (vb ** 2) / max(n_b - 1, 1)) if se > 0 else float("inf")
     diff = mean_a - mean_b
     if se == 0:
-        inside = abs(diff) < margin
+        inside = abs(diff) < margin or diff == 0  # identical constant samples are equivalent
         return Comparison(mean_a, mean_b, diff, 0.0, df, (diff, diff), margin, 0.0 if inside else 1.0,
                           0.0 if inside else 1.0, inside, 0.0 if diff else 1.0)
     # crit for 95 % two-sided CI

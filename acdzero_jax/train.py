@@ -43,7 +43,7 @@ from acdzero_jax.envs.cc4 import CC4Config, CC4Env
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import obs_graph as G
 from acdzero_jax.envs.cc4.obs_flat import flat_observation
-from acdzero_jax.envs.cc4.state import BlueObservation
+from acdzero_jax.envs.cc4.state import BlueObservation, red_team_mixture
 from acdzero_jax.envs.cc4.wrappers import VecCC4
 from acdzero_jax.networks import NETWORK_PRESETS, AgentNetworks, NetworkConfig, make_networks
 from acdzero_jax.search import SearchConfig, masked_logits
@@ -113,6 +113,9 @@ class TrainConfig:
     update_capacity: float = 1.0
     update_overflow: str = "drop"  # full | drop (above)
     devices: int = 1  # data parallelism: shard the environments over this many devices (0 = all)
+    # The red team trained against (CC4Config.red_team): a name of C.RED_TEAMS, or a mixture
+    # "fsm:0.7,discovery_fsm:0.3" from which every episode draws its team at reset.
+    red_team: str = "fsm"
 
     def __post_init__(self):
         if self.algo not in ALGOS:
@@ -136,6 +139,7 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be in (0, 1], got {getattr(self, name)}")
         if self.search_overflow not in ("defer", "full"):
             raise ValueError(f"TrainConfig.search_overflow must be 'defer' or 'full', got {self.search_overflow!r}")
+        red_team_mixture(self.red_team)  # a clear error for an unknown team or a bad weight
         if self.update_overflow not in ("drop", "full"):
             raise ValueError(f"TrainConfig.update_overflow must be 'drop' or 'full', got {self.update_overflow!r}")
         if self.act_with not in ("search", "actor"):
@@ -189,6 +193,8 @@ class Transition(NamedTuple):
     reward: jax.Array  # f32[E, 5]: each agent's credited reward (raw units; TrainConfig.team_credit)
     done: jax.Array  # bool[E]: episode ended at this step
     deferred: jax.Array  # bool[E, 5]: idle but beyond the search capacity (waited a step)
+    root_value: jax.Array  # f32[E, 5]: the search's root value (diagnostics)
+    search_differs: jax.Array  # bool[E, 5]: the search chose another action than the actor's argmax
 
 
 class Batch(NamedTuple):
@@ -446,7 +452,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     nets = networks or make_networks(cfg.net)
     agents = ACDZeroAgents(nets, cfg.search, messages=cfg.messages, search_capacity=cfg.search_capacity,
                            search_overflow=cfg.search_overflow)
-    vec = VecCC4(env or CC4Env(CC4Config()), cfg.n_envs)
+    vec = VecCC4(env or CC4Env(CC4Config(red_team=cfg.red_team)), cfg.n_envs)
     lr = learning_rate(cfg)
     tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
     T, E, K = cfg.rollout_steps, cfg.n_envs, cfg.unroll_steps
@@ -485,8 +491,8 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         ep_score = jnp.where(done, 0.0, ep_score)
         tr = Transition(obs=obs, action=d.action, decision=d.decision, valid=d.valid, logp=d.behaviour_logp,
                         pi=d.search_policy, value=d.value,
-                        reward=reward, done=done,
-                        deferred=d.deferred)
+                        reward=reward, done=done, deferred=d.deferred,
+                        root_value=d.root_value, search_differs=d.search_differs)
         return (params, env_state, ts2, ep_score, done_scores, act_search), tr
 
     def critic(params, obs):
@@ -586,6 +592,10 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
                  "deferred_frac": traj.deferred.mean(),
                  "search_full_frac": search_full_frac(dec),
                  "value_ev": explained_variance(traj.value, tgt, w),
+                 # the search's diagnostics (search issue): its root value against the same
+                 # lambda-returns, and how often it overrules the actor's most likely action
+                 "root_value_ev": explained_variance(traj.root_value, tgt, w),
+                 "search_differs_frac": (traj.search_differs * w).sum() / jnp.maximum(w.sum(), 1),
                  "mean_reward": traj.reward.mean(),  # per agent-step, credited
                  "value_mean": (traj.value * w).sum() / jnp.maximum(w.sum(), 1)}
         runner = runner.replace(env_state=env_state, timestep=ts, key=key, env_steps=runner.env_steps + T * E,

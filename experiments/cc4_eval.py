@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from acdzero_jax.envs.cc4.constants import RED_TEAMS
 from acdzero_jax.envs.cc4.policies import POLICIES as POLICY_NAMES
 
 
@@ -39,7 +40,9 @@ def parse_args(argv=None):
     p.add_argument("--greedy", action="store_true", help="the actor takes its argmax instead of sampling")
     p.add_argument("--blind", action="store_true",
                    help="blind the policy: no event bits, no alert memory, no messages (rollout.blind_observation)")
-    p.add_argument("--red", choices=["fsm"], default="fsm", help="red agents (the FiniteStateRedAgent)")
+    p.add_argument("--red", choices=list(RED_TEAMS), default="fsm",
+                   help="red agent class: fsm = FiniteStateRedAgent (official), discovery_fsm = DiscoveryFSRed, "
+                        "sleep = SleepAgent, random_select = RandomSelectRedAgent")
     p.add_argument("--env", choices=["jax", "cyborg"], default="jax", help="simulator to evaluate on")
     p.add_argument("--batch", type=int, default=50, help="episodes in parallel per chunk (jax)")
     p.add_argument("--expect-algo", default=None, help="fail unless the checkpoint is this algorithm")
@@ -56,18 +59,20 @@ def parse_args(argv=None):
     return a
 
 
-def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=None, record: str = "") -> dict:
+def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=None, record: str = "",
+                 red: str = "fsm") -> dict:
     """Official-protocol report of ``act(obs, key)`` (or ``act(params, obs, key)`` with ``params``;
     ``runner``: a compiled ``rollout.episode_runner`` to reuse). ``record``: also keep each
-    episode's record (``acdzero_jax.episode``) under ``report["records"]``, labelled with it."""
-    from acdzero_jax.envs.cc4 import CC4Env
+    episode's record (``acdzero_jax.episode``) under ``report["records"]``, labelled with it.
+    ``red``: the red team (``CC4Config.red_team``)."""
+    from acdzero_jax.envs.cc4 import CC4Config, CC4Env
     from acdzero_jax.envs.cc4.rollout import run_episodes_chunked
     from acdzero_jax.episode import collect_for_record, records_from
     from acdzero_jax.evaluation import breakdown_dict, collect_for_metrics, metrics_from, score_stats
 
     collect = (lambda ts: {**collect_for_metrics(ts), **collect_for_record(ts)}) if record else collect_for_metrics
     t0 = time.time()
-    chunks = run_episodes_chunked(CC4Env(), act, seed, episodes, batch, collect=collect,
+    chunks = run_episodes_chunked(CC4Env(CC4Config(red_team=red)), act, seed, episodes, batch, collect=collect,
                                   log=lambda m: print(m, flush=True), params=params, runner=runner)
     cat = lambda f: np.concatenate([f(c) for c in chunks])  # noqa: E731
     collected = {key: cat(lambda c: c.collected[key]) for key in chunks[0].collected}
@@ -109,8 +114,8 @@ def evaluate(act, title: str, args) -> dict:
     if args.env == "cyborg":
         from acdzero_jax.envs.cyborg_adapter import evaluate_cyborg
 
-        return evaluate_cyborg(act, args.episodes, args.seed, record=title if args.record else "")
-    return evaluate_jax(act, args.episodes, args.seed, args.batch, record=title if args.record else "")
+        return evaluate_cyborg(act, args.episodes, args.seed, record=title if args.record else "", red=args.red)
+    return evaluate_jax(act, args.episodes, args.seed, args.batch, record=title if args.record else "", red=args.red)
 
 
 def print_report(rep: dict, title: str):

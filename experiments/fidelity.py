@@ -1,12 +1,14 @@
 """Fidelity report: the same policies on the JAX simulator and on the original CybORG.
 
     python -m experiments.fidelity --episodes 20 [--checkpoint RUN_DIR] [--margin 0.1] [--out results/fidelity.md]
+    python -m experiments.fidelity --red discovery_fsm --policies sleep random --episodes 30 --out results/red_teams/fidelity_discovery_fsm.md
 
 For each policy (sleep, random over unmasked indices, random over all indices, and the given
 checkpoint's actor), runs ``--episodes`` episodes of the official protocol on both engines (JAX:
 ``--jax-episodes``, default 200, cheap), and reports both means, the gap with its 95 % confidence
 interval (Welch) and a TOST equivalence verdict at ``--margin`` times the CybORG mean's magnitude.
-Writes a Markdown report and a JSON file next to it. Needs CybORG installed (see the README).
+``--red`` picks the red agent class on both engines (``fsm``, the official FiniteStateRedAgent, by
+default). Writes a Markdown report and a JSON file next to it. Needs CybORG installed (see the README).
 """
 from __future__ import annotations
 
@@ -19,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from acdzero_jax.envs.cc4.constants import RED_TEAMS
+
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -28,6 +32,7 @@ def main(argv=None):
     p.add_argument("--policies", nargs="*", default=["sleep", "random", "random_unmasked"])
     p.add_argument("--margin", type=float, default=0.10)
     p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--red", choices=list(RED_TEAMS), default="fsm", help="red agent class on both engines")
     p.add_argument("--out", default="results/fidelity.md")
     a = p.parse_args(argv)
 
@@ -40,7 +45,7 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     enable_compilation_cache()
-    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.envs.cc4 import CC4Config, CC4Env
     from acdzero_jax.envs.cc4.policies import get_policy
     from acdzero_jax.envs.cc4.rollout import policy_from_reference, run_episodes_chunked
     from acdzero_jax.stats import summary, welch_tost
@@ -54,17 +59,18 @@ def main(argv=None):
     for name, act in acts.items():
         print(f"[{name}] JAX simulator, {a.jax_episodes} episodes", flush=True)
         t0 = time.time()
-        chunks = run_episodes_chunked(CC4Env(), act, a.seed, a.jax_episodes, 100, log=None)
+        chunks = run_episodes_chunked(CC4Env(CC4Config(red_team=a.red)), act, a.seed, a.jax_episodes, 100, log=None)
         jax_scores = np.concatenate([c.score for c in chunks])
         t_jax = time.time() - t0
         print(f"[{name}] CybORG, {a.episodes} episodes", flush=True)
         t0 = time.time()
-        res = run_cyborg_episodes(act, a.episodes, a.seed, log=lambda m: print(m, flush=True))
+        res = run_cyborg_episodes(act, a.episodes, a.seed, log=lambda m: print(m, flush=True), red=a.red)
         cy_scores = np.array([r["score"] for r in res])
         t_cy = time.time() - t0
         sj, sc = summary(jax_scores), summary(cy_scores)
         cmp = welch_tost(sj["mean"], sj["std"], sj["n"], sc["mean"], sc["std"], sc["n"], a.margin * abs(sc["mean"]))
-        rows.append({"policy": name, "jax": sj, "cyborg": sc, "comparison": cmp.as_dict(),
+        rows.append({"policy": name, "red": a.red, "jax": sj, "cyborg": sc, "comparison": cmp.as_dict(),
+                     "scores": {"jax": jax_scores.tolist(), "cyborg": cy_scores.tolist()},
                      "seconds": {"jax": t_jax, "cyborg": t_cy}})
         print(f"  JAX {sj['mean']:.0f} +- {sj['se']:.0f}   CybORG {sc['mean']:.0f} +- {sc['se']:.0f}   "
               f"gap {cmp.diff:+.0f} [{cmp.ci95[0]:.0f}, {cmp.ci95[1]:.0f}]  "
@@ -80,7 +86,7 @@ def write_report(path: Path, rows, a, argv):
         "# Fidelity: JAX simulator vs. the original CybORG CC4", "",
         f"Command: `{cmd}`  ",
         f"Machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}.  ",
-        f"Protocol: official scoring (sum of the first 498 step rewards), FiniteStateRedAgent, fresh topology per "
+        f"Protocol: official scoring (sum of the first 498 step rewards), red `{a.red}`, fresh topology per "
         f"episode. CybORG episodes: seeds {a.seed}..{a.seed + a.episodes - 1} (`env.reset(seed=...)`); JAX: "
         f"{a.jax_episodes} episodes from seed {a.seed}. Gap = JAX - CybORG with a Welch 95 % CI; TOST equivalence at "
         f"+-{100 * a.margin:.0f} % of the CybORG mean (alpha 0.05).", "",

@@ -18,17 +18,21 @@ def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
                  "checkpoint/state.msgpack"):
         assert (full / name).exists(), name
     assert _train(part, "--total-steps", "32") == 0
-    # a checkpoint from before a diagnostic StepInfo field existed still resumes, exactly
+    # a checkpoint from before a diagnostic StepInfo field and the red-team fields existed still
+    # resumes, exactly
     from flax import serialization
 
     path = part / "checkpoint" / "state.msgpack"
     raw = serialization.msgpack_restore(path.read_bytes())
     del raw["timestep"]["extras"]["host_exists"]
+    del raw["env_state"]["red"]["team"], raw["env_state"]["red"]["hostname_known"]
     path.write_bytes(serialization.msgpack_serialize(raw))
     assert _train(part, "--total-steps", "64", "--resume") == 0
     assert (full / "policy.msgpack").read_bytes() == (part / "policy.msgpack").read_bytes()
     rows = [json.loads(l) for l in (part / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in rows] == [1, 2]
+    for r in rows:  # the search's per-update diagnostics
+        assert 0.0 <= r["search_differs_frac"] <= 1.0 and r["root_value_ev"] <= 1.0
     # a finished run folder is not silently overwritten
     assert _train(full) == 2
 
@@ -144,6 +148,33 @@ def test_reference_policies_and_blinding_from_the_command_line(tmp_path):
         assert rep["algo"] == extra[1] and rep["blind"] == ("--blind" in extra) and rep["score_mean"] < 0
     with pytest.raises(SystemExit):
         cc4_eval.parse_args(["--policy", "sleep", "--blind", "--env", "cyborg"])
+
+
+def test_other_red_teams_from_the_command_line(tmp_path, capsys):
+    from experiments import red_teams
+
+    argv = ["--blue", "random", "--reds", "discovery_fsm", "--episodes", "1", "--out", str(tmp_path)]
+    assert red_teams.main(argv) == 0  # cc4_eval --red discovery_fsm, then the table
+    rep = json.loads((tmp_path / "jax" / "random--discovery_fsm.json").read_text())
+    assert rep["red"] == "discovery_fsm" and rep["score_mean"] < 0 and "--red discovery_fsm" in rep["command"]
+    assert "| random | " in (tmp_path / "robustness.md").read_text()
+    capsys.readouterr()
+    assert red_teams.main(argv) == 0 and "done earlier" in capsys.readouterr().out  # resumes, runs nothing
+    with pytest.raises(SystemExit):
+        red_teams.parse_args(["--blue", "no/such/run"])
+    with pytest.raises(SystemExit):
+        cc4_eval.parse_args(["--policy", "sleep", "--red", "apt"])
+    # training against a mixture is a config key, checked before anything runs
+    assert _train(tmp_path / "mix", "--set", "red_team=fsm:0.5,bogus:0.5") == 2
+    assert "unknown red team 'bogus'" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # compiles a training update on the red-team path (~1 min on 2 cores)
+def test_training_against_a_mixture_of_red_teams(tmp_path):
+    out = tmp_path / "mix"
+    assert _train(out, "--total-steps", "32", "--set", "red_team=fsm:0.5,random_select:0.5") == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["train"]["red_team"] == "fsm:0.5,random_select:0.5"
 
 
 def test_episode_records_and_the_viewer_from_the_command_line(tmp_path, capsys):

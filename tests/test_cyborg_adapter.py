@@ -212,3 +212,26 @@ def test_a_policy_written_for_the_original_runs_unchanged_on_both():
             assert set(rew) >= set(cyborg_adapter.AGENTS)
         assert [np.asarray(obs[a]).shape for a in cyborg_adapter.AGENTS] == [(92,)] * 4 + [(210,)]
         assert [len(infos[a]["action_mask"]) for a in cyborg_adapter.AGENTS] == [82] * 4 + [242]
+
+
+@pytest.mark.cyborg
+def test_every_red_team_plays_on_cyborg_as_its_class():
+    _cyborg_or_skip()
+    from CybORG.Agents import DiscoveryFSRed, FiniteStateRedAgent, RandomSelectRedAgent, SleepAgent
+
+    from acdzero_jax.envs.cc4 import constants as C
+    from acdzero_jax.envs.cc4.policies import sleep
+    from acdzero_jax.envs.cc4.rollout import policy_from_reference
+
+    want = {"fsm": FiniteStateRedAgent, "discovery_fsm": DiscoveryFSRed, "sleep": SleepAgent,
+            "random_select": RandomSelectRedAgent}
+    for red in C.RED_TEAMS:
+        env = cyborg_adapter.make_cyborg_env(seed=0, red=red)
+        env.reset(seed=0)
+        agents = env.env.environment_controller.agent_interfaces
+        assert all(type(agents[f"red_agent_{i}"].agent) is want[red] for i in range(C.N_RED)), red
+    with pytest.raises(ValueError, match="unknown red team"):
+        cyborg_adapter.make_cyborg_env(seed=0, red="apt")
+    # a sleeping red against a sleeping blue: nothing ever fails on the original either
+    res = cyborg_adapter.run_cyborg_episodes(policy_from_reference(sleep), 1, seed=1000, log=None, red="sleep")
+    assert res[0]["score"] == 0.0

@@ -45,8 +45,16 @@ def test_spaces_masks_and_the_official_score(pad):
     assert infos["blue_agent_3"]["episode_score"] == pytest.approx(sum(rewards[:C.SCORED_STEPS]))
     with pytest.raises(RuntimeError, match="reset"):
         env.step({a: 0 for a in AGENTS})
-    with pytest.raises(ValueError, match="not available"):
-        parallel_env(red="discovery_fsm")
+    with pytest.raises(ValueError, match="unknown red team 'apt'"):
+        parallel_env(red="apt")
+
+
+def test_host_vec_env_plays_the_chosen_red_team():
+    env = HostVecEnv(2, seed=0, red="sleep")  # a sleeping red never Impacts nor Degrades
+    env.reset()
+    sleep = np.broadcast_to(np.asarray(A.SLEEP_INDEX), (2, C.N_BLUE))
+    total = sum(float(np.abs(env.step(sleep)[1]).sum()) for _ in range(40))
+    assert total == 0.0
 
 
 @needs_pettingzoo

@@ -56,7 +56,8 @@ def import_cyborg():
     try:
         import CybORG as cyborg_pkg  # noqa: N813
         from CybORG import CybORG
-        from CybORG.Agents import EnterpriseGreenAgent, FiniteStateRedAgent, SleepAgent
+        from CybORG.Agents import (DiscoveryFSRed, EnterpriseGreenAgent, FiniteStateRedAgent, RandomSelectRedAgent,
+                                   SleepAgent)
         from CybORG.Agents.Wrappers import EnterpriseMAE
         from CybORG.Simulator.Scenarios import EnterpriseScenarioGenerator
     except ImportError as e:
@@ -64,13 +65,20 @@ def import_cyborg():
     version = getattr(cyborg_pkg, "CYBORG_VERSION", "?")
     if not str(version).startswith("4"):
         raise CybORGUnavailable(f"CybORG {version} found; CAGE Challenge 4 needs CybORG 4.x. {INSTALL_HINT}")
-    return CybORG, EnterpriseScenarioGenerator, EnterpriseMAE, (SleepAgent, EnterpriseGreenAgent, FiniteStateRedAgent)
+    reds = {"fsm": FiniteStateRedAgent, "discovery_fsm": DiscoveryFSRed, "sleep": SleepAgent,
+            "random_select": RandomSelectRedAgent}
+    assert set(reds) == set(C.RED_TEAMS), "every red team of the simulator has its CybORG class"
+    return CybORG, EnterpriseScenarioGenerator, EnterpriseMAE, (SleepAgent, EnterpriseGreenAgent, reds)
 
 
-def make_cyborg_env(seed: int | None = None, steps: int = C.EPISODE_STEPS):
-    """The official evaluation setup: EnterpriseMAE over CybORG(EnterpriseScenarioGenerator(...))."""
-    CybORG, ESG, EnterpriseMAE, (Sleep, Green, Red) = import_cyborg()
-    sg = ESG(blue_agent_class=Sleep, green_agent_class=Green, red_agent_class=Red, steps=steps)
+def make_cyborg_env(seed: int | None = None, steps: int = C.EPISODE_STEPS, red: str = "fsm"):
+    """The official evaluation setup: EnterpriseMAE over CybORG(EnterpriseScenarioGenerator(...)),
+    with the red agent class ``red`` (a name of ``C.RED_TEAMS``; "fsm" is the official one)."""
+    CybORG, ESG, EnterpriseMAE, (Sleep, Green, reds) = import_cyborg()
+    if red not in reds:
+        raise ValueError(f"unknown red team {red!r} for CybORG (known: {sorted(reds)}; a mixture is a "
+                         "training option of the simulator, not of the CybORG adapter)")
+    sg = ESG(blue_agent_class=Sleep, green_agent_class=Green, red_agent_class=reds[red], steps=steps)
     return EnterpriseMAE(CybORG(sg, "sim", seed=seed))
 
 
@@ -222,14 +230,14 @@ def host_existence(mae) -> np.ndarray:
     return np.array([C.host_name(s) in names for s in range(C.N_HOSTS)])
 
 
-def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool = False):
+def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool = False, red: str = "fsm"):
     """Official protocol on CybORG (the loop of its evaluation.py) with a policy
     ``act(obs: BlueObservation, key) -> (flat actions, messages)``; per-episode results. With
     ``record``, each result also carries ``"steps"``: the per-step fields of
     ``acdzero_jax.episode.collect_for_record`` (the reward by type is not computed on CybORG: zeros)."""
     import jax
 
-    env = make_cyborg_env(seed=seed)
+    env = make_cyborg_env(seed=seed, red=red)
     view = CybORGBlueView(env)
     act_j = jax.jit(act)
     key = jax.random.key(seed)
@@ -313,7 +321,7 @@ def cyborg_metrics(results) -> dict:
             "recoveries_per_episode": len(rec) / max(len(results), 1)}
 
 
-def evaluate_cyborg(act, episodes: int, seed: int, record: str = "") -> dict:
+def evaluate_cyborg(act, episodes: int, seed: int, record: str = "", red: str = "fsm") -> dict:
     """``cc4_eval --env cyborg``: the same JSON as on the JAX simulator (no reward breakdown), for
     the policy ``act`` that ``cc4_eval`` loaded (the one loading path of both engines); with
     ``record`` (a label), the episodes' records under ``report["records"]``."""
@@ -321,7 +329,7 @@ def evaluate_cyborg(act, episodes: int, seed: int, record: str = "") -> dict:
 
     import_cyborg()
     t0 = time.time()
-    results = run_cyborg_episodes(act, episodes, seed, log=lambda m: print(m, flush=True), record=bool(record))
+    results = run_cyborg_episodes(act, episodes, seed, log=lambda m: print(m, flush=True), record=bool(record), red=red)
     report = score_stats([r["score"] for r in results])
     report["breakdown"] = {"note": "per-type breakdown is not computed on CybORG"}
     report["metrics"] = cyborg_metrics(results)

@@ -243,3 +243,8 @@ def test_decide_acts_with_the_search_or_samples_the_actor():
     sampled = jax.random.categorical(k_actor, out.prior_logits, -1)
     np.testing.assert_array_equal(np.asarray(with_actor.action)[dec], np.asarray(pa(sampled))[dec])
     assert (np.asarray(with_search.action)[~dec] == G.SLEEP_ACTION).all()
+    # the diagnostics: the search's root value and whether it overruled the actor's argmax
+    differs = np.asarray(pa(out.action != jnp.argmax(out.prior_logits, -1))) & dec
+    np.testing.assert_array_equal(np.asarray(with_search.search_differs), differs)
+    np.testing.assert_array_equal(np.asarray(with_actor.search_differs), differs)  # the search's choice either way
+    np.testing.assert_allclose(np.asarray(with_search.root_value), np.asarray(pa(out.root_value)), rtol=1e-6)

@@ -278,6 +278,39 @@ for _st, _row in {
         FSM_SUCCESS[_st, _a] = _nxt
 # Failure transitions leave every state unchanged (spec §5.5).
 
+# Red teams: the original's red agent classes (red.py's docstring). All six red agents of an
+# episode are of one class (``EnterpriseScenarioGenerator(red_agent_class=...)``).
+RED_TEAMS = ("fsm", "discovery_fsm", "sleep", "random_select")
+RT_FSM, RT_DISCOVERY, RT_SLEEP, RT_RANDOM = range(4)
+_P_DISCOVERY = {  # DiscoveryFSRed.state_transitions_probability (FSMRedVariants.py)
+    H_K: (.25, .75, 0, 0, 0, 0, 0, 0, 0),
+    H_KD: (0, 1., 0, 0, 0, 0, 0, 0, 0),
+    H_S: (.25, 0, 0, 0, .75, 0, 0, 0, 0),
+    H_SD: (0, 0, 0, 0, 1., 0, 0, 0, 0),
+    H_U: (0, 0, 0, 0, 0, 1., 0, 0, 0),
+    H_UD: (0, 0, 0, 0, 0, 1., 0, 0, 0),
+    H_R: (1., 0, 0, 0, 0, 0, 0, 0, 0),
+    H_RD: (0, 0, 0, 0, 0, 0, .5, .5, 0),
+}
+RED_ACTION_PROBS = np.zeros((len(RED_TEAMS), N_HOST_STATES, 9), dtype=np.float32)  # sleep / random: unused
+RED_ACTION_PROBS[RT_FSM] = FSM_ACTION_PROBS
+for _st, _row in _P_DISCOVERY.items():
+    RED_ACTION_PROBS[RT_DISCOVERY, _st] = _row
+# Host-state priorities (``set_host_state_priority_list``; FSM: none, i.e. uniform over hosts).
+RED_USES_PRIORITY = np.array([False, True, False, False])
+RED_STATE_PRIORITY = np.zeros((len(RED_TEAMS), N_HOST_STATES), dtype=np.float32)
+RED_STATE_PRIORITY[RT_DISCOVERY, [H_K, H_KD, H_S, H_SD, H_U, H_UD, H_R, H_RD]] = (20, 20, 20, 20, 10, 10, 0, 0)
+RED_PRIORITISE_SERVERS = np.array([False, True, False, False])  # ``prioritise_servers``
+# RandomSelectRedAgent: a uniform command among those whose every parameter has a known value
+# (Sleep always), each parameter uniform among its known values. Which parameters each verb takes
+# (besides ``session`` and ``agent``): an IP, a hostname, both (Withdraw) or a subnet (DRS).
+RS_COMMANDS = (R_DRS, R_ASD, R_SSD, R_DD, R_ERS, R_PE, R_IMP, R_DEG, R_WD, R_SLEEP)
+RS_NEEDS_SUBNET = np.array([v == R_DRS for v in RS_COMMANDS])
+RS_NEEDS_IP = np.array([v in (R_ASD, R_SSD, R_DD, R_ERS, R_WD) for v in RS_COMMANDS])
+RS_NEEDS_NAME = np.array([v in (R_PE, R_IMP, R_DEG, R_WD) for v in RS_COMMANDS])
+RS_NEEDS_SESSION = np.array([v != R_SLEEP for v in RS_COMMANDS])  # the hostname is the target
+P_PRIORITISE_SERVER = 0.75
+
 # Exploits (spec §5.6): applicability weights; SQLInjection needs 3390 and (80 or 443).
 EX_SSH, EX_HTTPRFI, EX_HTTPSRFI, EX_SQLI, EX_HARAKA = range(5)
 EXPLOIT_NAMES = ("SSHBruteForce", "HTTPRFI", "HTTPSRFI", "SQLInjection", "HarakaRCE")
@@ -338,6 +371,8 @@ for _r in range(N_RED):
             for _g in np.nonzero(REVEALS[RED_LOCAL_SLOTS[_r, _l]])[0]:
                 assert RED_G2L[_r, _g] >= 0, "a revealed host must be reachable"
                 RED_LOCAL_REVEALS[_r, _l, RED_G2L[_r, _g]] = True
+
+RED_LOCAL_IS_SERVER = RED_LOCAL_VALID & HOST_IS_SERVER[_safe_local]  # a "server" in its hostname
 
 # Green users live on the user slots only (80 of them).
 USER_SLOTS = np.nonzero(HOST_IS_USER)[0].astype(np.int32)

@@ -46,7 +46,7 @@ def _check(name, x, shape, kinds):
 
 
 class CC4Env:
-    """CAGE Challenge 4 with 5 blue agents, FSM red agents and green users, in pure JAX.
+    """CAGE Challenge 4 with 5 blue agents, red agents (``config.red_team``) and green users, in pure JAX.
 
     The object only holds static configuration; all state is in :class:`CC4State`.
     """
@@ -108,7 +108,8 @@ class CC4Env:
         red = state.red
         if cfg.red:
             with jax.named_scope("red_decide"):
-                red = red_mod.decide(red, u_red)
+                u_team = None if cfg.fsm_only else uniforms16(jax.random.fold_in(key, 1), 3 * C.N_RED).reshape(C.N_RED, 3)
+                red = red_mod.decide(red, u_red, u_team)
         alive_at_start = red.sess_alive
 
         # Execution: blue (Block/Allow first), green, red.

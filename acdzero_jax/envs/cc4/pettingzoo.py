@@ -12,6 +12,8 @@
 * :class:`HostVecEnv` -- ``n_envs`` environments stepped in one jitted call with numpy arrays
   ``[N, ...]`` in and out (auto-reset, action masks, the same layouts), for PyTorch-style trainers.
 
+Both take ``red``: the red team (``"fsm"``, the official FiniteStateRedAgent; ``"discovery_fsm"``;
+``"sleep"``; ``"random_select"``; or a mixture ``"fsm:0.7,discovery_fsm:0.3"`` drawn per episode; ``CC4Config.red_team``).
 Both need only numpy on the caller's side; :func:`parallel_env` needs ``pettingzoo`` and
 ``gymnasium`` (``pip install acdzero-jax[interop]``).
 """
@@ -28,13 +30,14 @@ from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZE, FLAT_SIZES, flat_observatio
 from acdzero_jax.envs.cc4.wrappers import VecCC4
 
 AGENTS = tuple(f"blue_agent_{i}" for i in range(C.N_BLUE))
-REDS = ("fsm",)  # the FiniteStateRedAgent; the original's other red teams are not modelled yet
+REDS = C.RED_TEAMS  # fsm (FiniteStateRedAgent, official), discovery_fsm, sleep, random_select
 
 
-def _check_red(red: str):
-    if red not in REDS:
-        raise ValueError(f"red {red!r} is not available (this simulator has {list(REDS)}: the "
-                         "FiniteStateRedAgent; the original's other red teams are not modelled yet)")
+def _config(red, config: CC4Config | None) -> CC4Config:
+    """``config`` (default ``CC4Config()``) playing the red team ``red`` (a name or a mixture)."""
+    import dataclasses
+
+    return dataclasses.replace(config or CC4Config(), red_team=red)  # validated by CC4Config
 
 
 class HostVecEnv:
@@ -48,9 +51,8 @@ class HostVecEnv:
     """
 
     def __init__(self, n_envs: int = 1, seed: int = 0, red: str = "fsm", config: CC4Config | None = None):
-        _check_red(red)
         self.n_envs = n_envs
-        self.vec = VecCC4(CC4Env(config or CC4Config()), n_envs)
+        self.vec = VecCC4(CC4Env(_config(red, config)), n_envs)
         self._key = jax.random.key(seed)
         flat = jax.vmap(flat_observation)
         self._reset = jax.jit(lambda k: self._out(*self.vec.reset(k), flat))
@@ -102,7 +104,7 @@ def parallel_env(seed: int | None = None, pad_spaces: bool = False, red: str = "
         from pettingzoo import ParallelEnv
     except ImportError as e:
         raise ImportError("parallel_env needs pettingzoo and gymnasium: pip install 'acdzero-jax[interop]'") from e
-    _check_red(red)
+    _config(red, None)  # a bad red team fails here, before any compilation
 
     class CC4ParallelEnv(ParallelEnv):
         metadata = {"name": "cc4_acdzero_jax", "render_modes": []}

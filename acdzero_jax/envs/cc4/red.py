@@ -1,6 +1,7 @@
-"""The six FiniteStateRedAgents of CC4 (spec §5): sessions, knowledge, decisions and actions.
+"""The six red agents of CC4 (spec §5): sessions, knowledge, decisions and actions.
 
-Everything red does lives in this file. The model keeps what the rules need, not how CybORG
+Everything red does lives in this file. All six agents of an episode are of one class, the red
+*team* (``CC4Config.red_team``, ``RedState.team``); the official one is the FiniteStateRedAgent. The model keeps what the rules need, not how CybORG
 stores it: a session table per agent (ids allocated as ``max live id + 1``, so stale ids can be
 reused), the FSM host states, known subnets, known source-session ids (never pruned) and a port
 memory per abstract session; no processes, PIDs or observation dictionaries.
@@ -23,6 +24,49 @@ Mapping of the original's per-step loop (spec §3.2, §5.3) onto pure functions:
   knowledge update the agent performs when it next reads its observation: FSM transition of the
   executed action, newly seen hosts (state U before the agent's first decision, K after) and the
   session-loss check (U/UD/R/RD without a session -> KD).
+
+Red teams (read from the original's ``CybORG/Agents/SimpleAgents``; a mixture draws one team per
+episode at reset):
+
+* ``fsm`` -- ``FiniteStateRedAgent`` (spec §5.3): host uniform over the known non-F hosts, verb
+  from the state's row of ``C.FSM_ACTION_PROBS``.
+* ``discovery_fsm`` -- ``DiscoveryFSRed`` (``FSMRedVariants.py``), the same automaton (same
+  transitions, sessions, exploits and knowledge update) with three changes in the decision:
+
+  1. *host-state priority* (``set_host_state_priority_list``): K, KD, S, SD 20; U, UD 10; R, RD
+     0. Among the states the agent's known non-F hosts are in, one is drawn with probability
+     proportional to its priority (uniformly among them if all those priorities are 0, i.e. only
+     R / RD hosts are left), then the host among that state's hosts;
+  2. *server preference* (``prioritise_servers``): when that leaves more than one host and some
+     of them have a known hostname containing "server", a uniform such server with probability
+     0.75 (``u <= 0.75``), else a uniform non-server one (a server if all are servers). A hostname
+     is known for every host the agent has held a session on (RedSessionCheck listings, exploit
+     results, its start host) and for the server_host_0s a PrivilegeEscalate revealed; hosts found
+     by a ping sweep or a scan are known by IP only (``RedState.hostname_known``);
+  3. *its own action table* (``state_transitions_probability``, ``C.RED_ACTION_PROBS``):
+     K: DRS .25 / ASD .75; KD: ASD 1; S: DRS .25 / ERS .75; SD: ERS 1; U, UD: PE 1; R: DRS 1;
+     RD: Impact .5 / Degrade .5 (StealthServiceDiscovery, DiscoverDeception and Withdraw 0).
+* ``random_select`` -- ``RandomSelectRedAgent`` (``RandomSelectRedAgent.py``): no automaton. Each
+  decision draws a command uniformly among the 10 of its action space (the 9 verbs and Sleep) whose
+  every parameter has at least one known value, then each parameter uniformly among its known
+  values: the source session and the subnet as above; an IP (ASD, SSD, DiscoverDeception, ERS)
+  among every IP it has seen (``host_state != unknown``, F included); a hostname (PE, Impact,
+  Degrade) among the hosts it knows by name; Withdraw takes both and acts on the hostname's host.
+  Its action space is also filled by the scenario's OSINT at reset, which the FSM agents never
+  read: each agent's starting host (agents 1-5: a uniform non-router host of the prior-knowledge
+  subnet) is known by IP and name from the start. *Withdraw* (needs a live source session)
+  removes the agent's sessions on the host -- plain shells and abstract sessions other than id 0,
+  and the source session itself if it is there -- and fails if there are none; so red_agent_0
+  can lose its foothold (phishing may seed it again). The knowledge update (new hosts, session
+  loss, the FSM states it does not use) is the same as for the automata.
+* ``sleep`` -- ``SleepAgent``: every agent always Sleeps. Red still holds red_agent_0's start
+  session and the phishing footholds green creates (and RedSessionCheck still runs), so blue
+  still sees the false-positive events of green and its own actions still cost.
+
+The teams' extra draws (DiscoveryFSRed's state and server coin, RandomSelect's command, IP and
+hostname) come from a key of their own, so an FSM-only
+configuration (``CC4Config.fsm_only``) keeps the FiniteStateRedAgent's random stream; the general
+path reproduces the fast one exactly for the FSM team (tested).
 
 Documented choices where the original cannot be reproduced literally:
 
@@ -56,6 +100,14 @@ from acdzero_jax.envs.cc4.state import (
 _AGENTS = jnp.arange(C.N_RED)
 _HOST_SUBNET = jnp.asarray(C.HOST_SUBNET)
 _FSM_PROBS = jnp.asarray(C.FSM_ACTION_PROBS)
+_ACTION_PROBS = jnp.asarray(C.RED_ACTION_PROBS)  # [team, state, verb]
+_STATE_PRIORITY = jnp.asarray(C.RED_STATE_PRIORITY)
+_USES_PRIORITY = jnp.asarray(C.RED_USES_PRIORITY)
+_PRIORITISE_SERVERS = jnp.asarray(C.RED_PRIORITISE_SERVERS)
+_LOCAL_IS_SERVER = jnp.asarray(C.RED_LOCAL_IS_SERVER)
+_RS_COMMANDS = jnp.asarray(C.RS_COMMANDS, jnp.int32)
+_RS_NEEDS = {k: jnp.asarray(v) for k, v in (("session", C.RS_NEEDS_SESSION), ("subnet", C.RS_NEEDS_SUBNET),
+                                            ("ip", C.RS_NEEDS_IP), ("name", C.RS_NEEDS_NAME))}
 _FSM_SUCCESS = jnp.asarray(C.FSM_SUCCESS).astype(jnp.int32)
 _RED_DURATION = jnp.asarray(C.RED_DURATION)
 _HOST_OWNER = jnp.asarray(C.HOST_RED_OWNER)
@@ -187,16 +239,67 @@ def phishing_requests(phished_users):
 # ---------------------------------------------------------------------------------------------
 # Decision (action intake) and ticking
 # ---------------------------------------------------------------------------------------------
-def decide(red: RedState, u: jnp.ndarray) -> RedState:
+def _choose_host(red: RedState, options, u_host, u_team):
+    """The host a deciding agent acts on (``FiniteStateRedAgent._choose_host``) for any red team.
+
+    With a host-state priority list (DiscoveryFSRed) a state is drawn first, with probability
+    proportional to its priority among the states the agent's hosts are in (uniformly among them
+    if all those priorities are 0), then a host of that state; with ``prioritise_servers``, when
+    that leaves more than one host and some have a known hostname containing "server", a server
+    with probability 0.75, else a non-server (a server if there is none). ``u_team``: float[R, 3].
+    """
+    hs = red.host_state
+    avail = (options[:, :, None] & (hs[:, :, None] == jnp.arange(C.N_HOST_STATES))).any(1)  # [R, 10]
+    w = _STATE_PRIORITY[red.team] * avail
+    state = jnp.where(w.sum(1) > 0, choose_weighted(w, u_team[:, 0]), choose_uniform(avail, u_team[:, 0])[0])
+    pool = jnp.where(_USES_PRIORITY[red.team], options & (hs == state[:, None]), options)
+    servers = pool & red.hostname_known & _LOCAL_IS_SERVER
+    others = pool & ~servers
+    prefer = _PRIORITISE_SERVERS[red.team] & (pool.sum(1) > 1) & servers.any(1)
+    pick_server = (u_team[:, 1] <= C.P_PRIORITISE_SERVER) | ~others.any(1)
+    pool = jnp.where(prefer[:, None], jnp.where(pick_server[:, None], servers, others), pool)
+    return choose_uniform(pool, u_host)
+
+
+def _random_select(red: RedState, u_team):
+    """RandomSelectRedAgent's (verb, local target): a uniform command among those whose every
+    parameter has a known value (Sleep always qualifies), then a uniform known IP (scans, exploits,
+    DiscoverDeception) or a uniform known hostname (PrivilegeEscalate, Impact, Degrade, Withdraw).
+    The session and the subnet are drawn as for every team. ``u_team``: float[R, 3]."""
+    known_ip = red.host_state != C.H_UNKNOWN  # every IP seen in an observation (F included)
+    have = {"session": red.known_ids.any(1), "subnet": red.known_subnets.any(1), "ip": known_ip.any(1),
+            "name": red.hostname_known.any(1)}
+    ok = ((~_RS_NEEDS["session"] | have["session"][:, None]) & (~_RS_NEEDS["subnet"] | have["subnet"][:, None])
+          & (~_RS_NEEDS["ip"] | have["ip"][:, None]) & (~_RS_NEEDS["name"] | have["name"][:, None]))  # [R, 10]
+    command, _ = choose_uniform(ok, u_team[:, 0])
+    ip, _ = choose_uniform(known_ip, u_team[:, 1])
+    name, _ = choose_uniform(red.hostname_known, u_team[:, 2])
+    return _RS_COMMANDS[command], jnp.where(_RS_NEEDS["name"][command], name, ip)
+
+
+def decide(red: RedState, u: jnp.ndarray, u_team: jnp.ndarray | None = None) -> RedState:
     """Action intake for the red agents at the start of a step, then one tick for all.
 
-    ``u``: float[R, N_RED_UNIFORMS]; columns 0-3 are used here.
+    ``u``: float[R, N_RED_UNIFORMS]; columns 0-3 are used here. ``u_team``: float[R, 3], the
+    extra draws of the other red teams' host choice; ``None`` when every episode's red is the
+    FiniteStateRedAgent (``CC4Config.fsm_only``: uniform host, the FSM table, no extra draws).
     """
     deciding = red.active & (red.act_remaining <= 0)
     hs = red.host_state
-    host, any_host = choose_uniform((hs != C.H_UNKNOWN) & (hs != C.H_F), u[:, 0])
+    options = (hs != C.H_UNKNOWN) & (hs != C.H_F)
+    if u_team is None:
+        host, any_host = choose_uniform(options, u[:, 0])
+        probs = _FSM_PROBS
+    else:
+        host, any_host = _choose_host(red, options, u[:, 0], u_team)
+        any_host = any_host & (red.team != C.RT_SLEEP)  # SleepAgent: always Sleep
+        probs = _ACTION_PROBS[red.team]
     state = jnp.take_along_axis(hs, host[:, None], axis=1)[:, 0]
-    verb = jnp.where(any_host, choose_weighted(_FSM_PROBS[state], u[:, 1]), C.R_SLEEP)
+    verb = jnp.where(any_host, choose_weighted(probs[state], u[:, 1]), C.R_SLEEP)
+    if u_team is not None:
+        rs_verb, rs_host = _random_select(red, u_team)
+        rs = red.team == C.RT_RANDOM
+        verb, host = jnp.where(rs, rs_verb, verb), jnp.where(rs, rs_host, host)
     session, _ = choose_uniform(red.known_ids, u[:, 2])
     subnet, _ = choose_uniform(red.known_subnets, u[:, 3])
 
@@ -307,6 +410,13 @@ def execute(red: RedState, hosts: HostState, topo: Topology, blocks, alive_at_st
     imp_ok = run & (v == C.R_IMP) & src_alive & has_root & svc[:, C.SVC_OT]
     deg_ok = run & (v == C.R_DEG) & has_root
 
+    # Withdraw (RandomSelectRedAgent only; the FSM tables give it probability 0): needs a live
+    # source session; removes the agent's sessions on the host -- its plain shells and its abstract
+    # sessions other than id 0, and the source session itself if it is there; fails if none.
+    ids = jnp.arange(on_h.shape[1])[None, :]
+    withdrawn = on_h & (~red.sess_abstract | (ids != 0) | (ids == sid[:, None]))
+    wd_ok = run & (v == C.R_WD) & src_alive & withdrawn.any(1)
+
     # Host effects (several agents may touch one host in a step: combine with scatters).
     H = C.N_HOSTS
     net = hosts.net_event.at[h].max(scan_event | (ers_ok & is_ssh) | hits_decoy).at[src_host].max(ssh_src_event)
@@ -321,7 +431,7 @@ def execute(red: RedState, hosts: HostState, topo: Topology, blocks, alive_at_st
         cmd_file=hosts.cmd_file.at[h].max(ers_ok),
         esc_file=hosts.esc_file.at[h].max(escalate),
     )
-    success = drs_ok | scan_ok | dd_ok | ers_ok | pe_ok | imp_ok | deg_ok
+    success = drs_ok | scan_ok | dd_ok | ers_ok | pe_ok | imp_ok | deg_ok | wd_ok
     ex = RedExecution(executed=executed, dropped=dropped, verb=v, local=loc, host=h, subnet=s, success=success,
                       new_shell=ers_ok, shell_detected=shell_detected, reveal=pe_ok & src_alive,
                       impact_executed=impact_executed, impact_success=imp_ok)
@@ -330,6 +440,7 @@ def execute(red: RedState, hosts: HostState, topo: Topology, blocks, alive_at_st
         act_verb=jnp.where(executed, C.R_SLEEP, v),  # the action is consumed once executed
         act_remaining=jnp.where(executed, 0, red.act_remaining),
     )
+    red = delete_sessions(red, wd_ok[:, None] & withdrawn)
     return red, hosts, ex
 
 
@@ -395,7 +506,8 @@ def end_of_step(red: RedState, ex: RedExecution, topo: Topology, phished_users, 
     # (b) newly seen hosts: U before the agent's first decision, K afterwards.
     presence = local_presence(red)
     exists = topo.red_local_exists
-    seen = (drs & exists) | ((ex.reveal & applied)[:, None] & _LOCAL_REVEALS[_AGENTS, ex.local]) | presence
+    revealed = (ex.reveal & applied)[:, None] & _LOCAL_REVEALS[_AGENTS, ex.local]
+    seen = (drs & exists) | revealed | presence
     new_state = jnp.where(red.called, C.H_K, C.H_U)[:, None]
     hs = jnp.where(active[:, None] & seen & (hs == C.H_UNKNOWN), new_state, hs)
     # (c) session-loss check.
@@ -405,4 +517,6 @@ def end_of_step(red: RedState, ex: RedExecution, topo: Topology, phished_users, 
     # Subnets listed with the agent's own sessions become known (only its own zone can appear).
     in_block = presence[:, : 3 * C.SLOTS_PER_SUBNET].reshape(C.N_RED, 3, C.SLOTS_PER_SUBNET).any(2)
     known_subnets = red.known_subnets | (in_block[:, :, None] & _BLOCK_SUBNET_ONEHOT).any(1)
-    return red.replace(host_state=hs, known_subnets=known_subnets), overflow
+    # Hostnames: listed with its sessions (RedSessionCheck, exploit results) or revealed by PE.
+    hostname_known = red.hostname_known | (active[:, None] & (presence | revealed))
+    return red.replace(host_state=hs, known_subnets=known_subnets, hostname_known=hostname_known), overflow

@@ -34,6 +34,11 @@ class CC4Config:
         scans are not remembered) and is counted in ``info.session_overflow``.
       red / green: switch the red team or the green users off (for unit tests and ablations of
         the environment itself; both on in every reported number).
+      red_team: which of the original's red agent classes plays red (``C.RED_TEAMS``: "fsm" =
+        FiniteStateRedAgent, the official one; "discovery_fsm" = DiscoveryFSRed; "sleep" =
+        SleepAgent; "random_select" = RandomSelectRedAgent), or a mixture: ``"fsm:0.7,discovery_fsm:0.3"``, ``(name, weight)`` pairs or a mapping, from
+        which each episode draws its team at reset. Stored normalised: a tuple of
+        ``(name, probability)`` pairs (:func:`red_team_mixture`).
     """
 
     steps: int = C.EPISODE_STEPS
@@ -41,8 +46,10 @@ class CC4Config:
     max_port_memories: int = 32
     red: bool = True
     green: bool = True
+    red_team: object = "fsm"
 
     def __post_init__(self):
+        object.__setattr__(self, "red_team", red_team_mixture(self.red_team))
         if self.steps < 4:
             raise ValueError(f"CC4Config.steps must be >= 4, got {self.steps}")
         if not 8 <= self.max_sessions <= 127:
@@ -55,6 +62,41 @@ class CC4Config:
     def episode_length(self) -> int:
         """Executed steps per episode (499 for the official 500)."""
         return self.steps - 1
+
+    @property
+    def fsm_only(self) -> bool:
+        """Red is the official FiniteStateRedAgent in every episode (the fast path of ``step``)."""
+        return self.red_team == (("fsm", 1.0),)
+
+
+def red_team_mixture(spec) -> tuple[tuple[str, float], ...]:
+    """Normalise a red-team spec (a name, ``(name, weight)`` pairs or a mapping) to a tuple of
+    ``(name, probability)`` pairs with known names, positive weights and probabilities summing to 1."""
+    if isinstance(spec, str):  # "fsm" or "fsm:0.7,discovery_fsm:0.3" (``--set red_team=...``)
+        try:
+            pairs = [(p.split(":")[0].strip(), float(p.split(":")[1]) if ":" in p else 1.0) for p in spec.split(",")]
+        except ValueError:
+            raise ValueError(f"red_team {spec!r}: expected NAME or NAME:WEIGHT,NAME:WEIGHT,...") from None
+    elif isinstance(spec, dict):
+        pairs = list(spec.items())
+    else:
+        try:
+            pairs = [tuple(p) for p in spec]
+        except TypeError:
+            pairs = None
+        if pairs is None or not pairs or any(len(p) != 2 for p in pairs):
+            raise ValueError(f"red_team must be a name, (name, weight) pairs or a mapping, got {spec!r}")
+    names = [str(n) for n, _ in pairs]
+    for n in names:
+        if n not in C.RED_TEAMS:
+            raise ValueError(f"unknown red team {n!r} (known: {list(C.RED_TEAMS)})")
+    if len(set(names)) != len(names):
+        raise ValueError(f"red_team lists a team twice: {names}")
+    weights = [float(w) for _, w in pairs]
+    if any(not w > 0 for w in weights):
+        raise ValueError(f"red_team weights must be positive, got {weights}")
+    total = sum(weights)
+    return tuple((n, w / total) for n, w in zip(names, weights))
 
 
 @struct.dataclass
@@ -134,6 +176,8 @@ class RedState:
     act_subnet: chex.Array  # int32[R]
     act_session: chex.Array  # int32[R]
     act_remaining: chex.Array  # int32[R]
+    team: chex.Array  # int32[]: this episode's red team (index into C.RED_TEAMS)
+    hostname_known: chex.Array  # bool[R, L]: the agent knows the host's name (DiscoveryFSRed's server preference)
 
     @property
     def sess_alive(self):

@@ -69,6 +69,16 @@ def snapshot_services(topo: Topology) -> jax.Array:
     return jnp.where(topo.base_services, 100, -1).astype(jnp.int8)
 
 
+def _draw_team(key: jax.Array, cfg: CC4Config) -> jax.Array:
+    """This episode's red team: drawn from ``cfg.red_team`` (from a key of its own, so that a
+    single-team config leaves every other draw of the episode unchanged)."""
+    index = jnp.asarray([C.RED_TEAMS.index(n) for n, _ in cfg.red_team], jnp.int32)
+    if len(cfg.red_team) == 1:
+        return index[0]
+    p = jnp.asarray([w for _, w in cfg.red_team], jnp.float32)
+    return index[jax.random.choice(jax.random.fold_in(key, 0x7ED), len(cfg.red_team), p=p)]
+
+
 def initial_state(key: jax.Array, topo: Topology, cfg: CC4Config) -> CC4State:
     k_start, k_prior = jax.random.split(key)
     S, P = cfg.max_sessions, cfg.max_port_memories
@@ -110,5 +120,26 @@ def initial_state(key: jax.Array, topo: Topology, cfg: CC4Config) -> CC4State:
         act_verb=jnp.full(NR, C.R_SLEEP, jnp.int32),
         act_host=jnp.zeros(NR, jnp.int32), act_subnet=jnp.zeros(NR, jnp.int32),
         act_session=jnp.zeros(NR, jnp.int32), act_remaining=jnp.zeros(NR, jnp.int32),
+        team=_draw_team(key, cfg),
+        hostname_known=jnp.zeros((NR, C.RED_LOCAL), bool).at[0, jnp.asarray(C.RED_G2L)[0, start]].set(True),
     )
+    if any(name == "random_select" for name, _ in cfg.red_team):
+        red = _osint_knowledge(red, jax.random.fold_in(key, 0x051), topo, prior)
     return CC4State(topo=topo, t=jnp.zeros((), jnp.int32), hosts=hosts, blue=blue, red=red)
+
+
+def _osint_knowledge(red, key, topo: Topology, prior):
+    """RandomSelectRedAgent draws its parameters from its action space, which the scenario's OSINT
+    fills at reset: each agent's starting host (agents 1-5: a uniform non-router host of its
+    prior-knowledge subnet; agent 0: its foothold), IP and hostname. The FSM agents never read that
+    first observation (they are first called a step later), so only this team knows them."""
+    slots = jnp.arange(C.N_HOSTS)
+    cand = (topo.host_exists[None, :] & (jnp.asarray(C.HOST_K) >= 0)[None, :]
+            & (jnp.asarray(C.HOST_SUBNET)[None, :] == prior[:, None]))  # [R, H]
+    pick = jax.vmap(lambda k, c: jax.random.choice(k, slots, p=c / jnp.maximum(c.sum(), 1)))(
+        jax.random.split(key, C.N_RED), cand)
+    local = jnp.take_along_axis(jnp.asarray(C.RED_G2L), pick[:, None], axis=1)[:, 0]
+    osint = (jnp.arange(C.RED_LOCAL)[None, :] == local[:, None]) & (jnp.arange(C.N_RED) > 0)[:, None]
+    osint = osint & (red.team == C.RT_RANDOM)
+    return red.replace(host_state=jnp.where(osint & (red.host_state == C.H_UNKNOWN), C.H_K, red.host_state),
+                       hostname_known=red.hostname_known | osint)
