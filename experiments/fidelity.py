@@ -8,7 +8,8 @@ checkpoint's actor), runs ``--episodes`` episodes of the official protocol on bo
 ``--jax-episodes``, default 200, cheap), and reports both means, the gap with its 95 % confidence
 interval (Welch) and a TOST equivalence verdict at ``--margin`` times the CybORG mean's magnitude.
 ``--red`` picks the red agent class on both engines (``fsm``, the official FiniteStateRedAgent, by
-default). Writes a Markdown report and a JSON file next to it. Needs CybORG installed (see the README).
+default). Each finished CybORG episode is appended to ``OUT.episodes.jsonl``; ``--resume`` continues
+from there, with exactly the episodes an uninterrupted run would play. Writes a Markdown report and a JSON file next to it. Needs CybORG installed (see the README).
 """
 from __future__ import annotations
 
@@ -34,6 +35,8 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--red", choices=list(RED_TEAMS), default="fsm", help="red agent class on both engines")
     p.add_argument("--out", default="results/fidelity.md")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the CybORG episodes recorded in OUT's .episodes.jsonl (exactly as uninterrupted)")
     a = p.parse_args(argv)
 
     from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable, import_cyborg, run_cyborg_episodes
@@ -55,6 +58,12 @@ def main(argv=None):
         from acdzero_jax.loading import load_act
 
         acts[f"checkpoint:{a.checkpoint}"], _ = load_act(a.checkpoint)
+    log_path = Path(a.out).with_suffix(".episodes.jsonl")  # one line per finished CybORG episode
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    if not a.resume:
+        log_path.write_text("")
+    done_before = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()] \
+        if log_path.exists() else []
     rows = []
     for name, act in acts.items():
         print(f"[{name}] JAX simulator, {a.jax_episodes} episodes", flush=True)
@@ -62,11 +71,22 @@ def main(argv=None):
         chunks = run_episodes_chunked(CC4Env(CC4Config(red_team=a.red)), act, a.seed, a.jax_episodes, 100, log=None)
         jax_scores = np.concatenate([c.score for c in chunks])
         t_jax = time.time() - t0
-        print(f"[{name}] CybORG, {a.episodes} episodes", flush=True)
+        mine = sorted((r for r in done_before if (r["policy"], r["red"], r["seed"]) == (name, a.red, a.seed)),
+                      key=lambda r: r["episode"])[: a.episodes]
+        print(f"[{name}] CybORG, {a.episodes} episodes ({len(mine)} done earlier)", flush=True)
         t0 = time.time()
-        res = run_cyborg_episodes(act, a.episodes, a.seed, log=lambda m: print(m, flush=True), red=a.red)
+
+        def save(r, name=name):
+            line = {"policy": name, "red": a.red, "seed": a.seed, "episode": r["episode"], "score": r["score"],
+                    "key_splits": r["key_splits"], "seconds": r["seconds"]}
+            with log_path.open("a") as f:
+                f.write(json.dumps(line) + "\n")
+
+        res = mine + run_cyborg_episodes(act, a.episodes, a.seed, log=lambda m: print(m, flush=True), red=a.red,
+                                         first=len(mine), skip_key_splits=sum(r["key_splits"] for r in mine),
+                                         on_episode=save)
         cy_scores = np.array([r["score"] for r in res])
-        t_cy = time.time() - t0
+        t_cy = sum(r["seconds"] for r in res)
         sj, sc = summary(jax_scores), summary(cy_scores)
         cmp = welch_tost(sj["mean"], sj["std"], sj["n"], sc["mean"], sc["std"], sc["n"], a.margin * abs(sc["mean"]))
         rows.append({"policy": name, "red": a.red, "jax": sj, "cyborg": sc, "comparison": cmp.as_dict(),

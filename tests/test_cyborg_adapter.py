@@ -235,3 +235,20 @@ def test_every_red_team_plays_on_cyborg_as_its_class():
     # a sleeping red against a sleeping blue: nothing ever fails on the original either
     res = cyborg_adapter.run_cyborg_episodes(policy_from_reference(sleep), 1, seed=1000, log=None, red="sleep")
     assert res[0]["score"] == 0.0
+
+
+@pytest.mark.cyborg
+def test_a_resumed_fidelity_run_plays_the_same_episodes(tmp_path):
+    _cyborg_or_skip()
+    import json
+
+    from experiments import fidelity
+
+    base = ["--policies", "random", "--episodes", "2", "--jax-episodes", "2", "--seed", "1000"]
+    assert fidelity.main([*base, "--out", str(tmp_path / "full.md")]) == 0
+    part = tmp_path / "part.md"
+    assert fidelity.main([*base[:3], "1", *base[4:], "--out", str(part)]) == 0  # stopped after 1 episode
+    assert fidelity.main([*base, "--out", str(part), "--resume"]) == 0
+    full, resumed = (json.loads(p.with_suffix(".json").read_text())[0]["scores"]["cyborg"]
+                     for p in (tmp_path / "full.md", part))
+    assert resumed == full and len(full) == 2

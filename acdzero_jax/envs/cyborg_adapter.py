@@ -230,27 +230,37 @@ def host_existence(mae) -> np.ndarray:
     return np.array([C.host_name(s) in names for s in range(C.N_HOSTS)])
 
 
-def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool = False, red: str = "fsm"):
+def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool = False, red: str = "fsm",
+                        skip_key_splits: int = 0, first: int = 0, on_episode=None):
     """Official protocol on CybORG (the loop of its evaluation.py) with a policy
     ``act(obs: BlueObservation, key) -> (flat actions, messages)``; per-episode results. With
     ``record``, each result also carries ``"steps"``: the per-step fields of
-    ``acdzero_jax.episode.collect_for_record`` (the reward by type is not computed on CybORG: zeros)."""
+    ``acdzero_jax.episode.collect_for_record`` (the reward by type is not computed on CybORG: zeros).
+
+    Resuming: episodes ``first..episodes-1`` only, with the policy's key advanced by
+    ``skip_key_splits`` (the sum of the earlier episodes' ``"key_splits"``), give exactly the
+    episodes an uninterrupted run plays (each episode resets CybORG with its own seed).
+    ``on_episode(result)`` is called after each episode (e.g. to save it)."""
     import jax
 
     env = make_cyborg_env(seed=seed, red=red)
     view = CybORGBlueView(env)
     act_j = jax.jit(act)
     key = jax.random.key(seed)
+    for _ in range(skip_key_splits):
+        key, _ = jax.random.split(key)
     results = []
-    for ep in range(episodes):
+    for ep in range(first, episodes):
         t0 = time.time()
         obs, info = env.reset(seed=seed + ep)
         bo = view.reset(obs, info)
         rewards, red_any, red_root, exists, impacts, rec = [], [], [], [], [], []
         prev_any = np.zeros(C.N_HOSTS, bool)
         steps, topology = [], host_existence(env) if record else None
+        splits = 0
         for step in range(C.EPISODE_STEPS):
             key, k = jax.random.split(key)
+            splits += 1
             actions, messages = jax.device_get(act_j(bo, k))
             sent, executing, executed = view.submit(actions)
             act_dict = {a: int(sent[i]) for i, a in enumerate(AGENTS)}
@@ -282,9 +292,11 @@ def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool =
             rewards.append(mean(rew.values()))
         results.append({"score": float(sum(rewards)), "rewards": rewards, "red_any": np.array(red_any),
                         "red_root": np.array(red_root), "exists": np.array(exists), "recoveries": rec,
-                        "ot_stopped": impacts, "seconds": time.time() - t0})
+                        "ot_stopped": impacts, "seconds": time.time() - t0, "episode": ep, "key_splits": splits})
         if record:
             results[-1]["steps"] = {k: np.stack([np.asarray(st[k]) for st in steps]) for k in steps[0]}
+        if on_episode:
+            on_episode(results[-1])
         if log:
             log(f"  [{ep + 1}/{episodes} episodes] score {results[-1]['score']:.0f} ({results[-1]['seconds']:.0f}s)")
     return results
