@@ -4,7 +4,7 @@ import numpy as np
 
 from acdzero_jax.envs.cc4 import constants as C
 
-from .helpers import blue_action, full_topology, quiet_red, reset, slot_of, step, step_many
+from .helpers import add_session, blue_action, full_topology, quiet_red, reset, slot_of, step, step_many
 
 N = 1500
 
@@ -65,9 +65,11 @@ def test_false_positive_rates():
 
 
 def test_phishing_creates_a_foothold_for_the_zone_agent():
-    state = _clean()
+    # the email needs a sender: some red session somewhere (red_agent_0's, on a CN server here)
+    state, _ = add_session(_clean(), 0, slot_of(C.CN, "server", 0), abstract=True)
     s, ts = step_many(state, 3000, green=True)
-    alive = np.asarray(s.red.sess_alive)  # [N, 6, S]
+    alive = np.asarray(s.red.sess_alive).copy()  # [N, 6, S]
+    alive[:, 0, 0] = False  # the sender's own session
     n_new = alive.sum((1, 2))
     rate = n_new.mean() / len(C.USER_SLOTS)
     assert abs(rate - (1 / 3) * 0.01) < 0.15 * (1 / 3) * 0.01  # local work (1/3), success, phishing p 0.01
@@ -78,6 +80,13 @@ def test_phishing_creates_a_foothold_for_the_zone_agent():
     assert C.HOST_RED_OWNER[host] == agent and C.HOST_IS_USER[host]
     assert bool(np.asarray(s.red.sess_abstract)[i, agent, sid]) and not bool(np.asarray(s.red.sess_detected)[i, agent, sid])
     assert bool(np.asarray(s.red.active)[i, agent])
+
+
+def test_phishing_needs_some_red_session_somewhere():
+    """PhishingEmail picks its sender among the red agents holding a session and fails without one,
+    so a red team that has lost every session (a RandomSelect red that withdrew) stays out."""
+    s, _ = step_many(_clean(), 3000, green=True)
+    assert not np.asarray(s.red.sess_alive).any()
 
 
 def test_reward_table_by_phase_and_zone():

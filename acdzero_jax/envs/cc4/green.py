@@ -7,7 +7,10 @@ Each step every green picks GreenAccessService, GreenLocalWork or Sleep with pro
   and then the failure is the same Bernoulli as failing with the mean of ``1 - rel/100`` over the
   active services, which is what is sampled. On success: a false-positive process event (p 0.01),
   then phishing (p 0.01): if no red session of any agent is on the host, a new abstract session
-  of the zone's red agent appears there.
+  of the zone's red agent appears there -- provided some red agent holds a session somewhere (the
+  email has a sender: ``PhishingEmail`` picks one among the red agents with a session, and fails
+  if there is none). The FiniteStateRedAgent never loses red_agent_0's foothold, so this matters
+  only for a red team that can withdraw it (RandomSelectRedAgent): then red can die out.
 * AccessService picks a uniform server among the destination subnets of the phase; it fails iff
   (src -> dst) or (dst -> src) is blocked, which puts a network event on the destination; on
   success a false-positive network event there with p 0.01. Red, degraded or stopped services
@@ -55,7 +58,7 @@ def step(hosts: HostState, red_on_host, topo: Topology, blocks, phase, u):
     lw_fail = local & (u[:, 1] < p_fail)
     lw_ok = local & ~lw_fail
     fp_proc = lw_ok & (u[:, 2] < C.P_GREEN_FP)
-    phished = lw_ok & (u[:, 3] < C.P_PHISHING) & ~red_on_host[_USERS]
+    phished = lw_ok & (u[:, 3] < C.P_PHISHING) & ~red_on_host[_USERS] & red_on_host.any()
 
     # GreenAccessService.
     src = _USER_SUBNET
