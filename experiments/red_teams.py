@@ -8,7 +8,7 @@
 For each blue (a reference policy name of ``cc4_eval --policy`` or a run folder for
 ``cc4_eval --checkpoint``) and each red team of ``--reds`` (default: all of
 ``constants.RED_TEAMS``), evaluates with ``cc4_eval`` (official protocol) and keeps the report as
-``OUT/ENGINE/BLUE--RED.json``; a combination whose report exists is not run again (the command
+``OUT/ours/BLUE--RED.json`` (``OUT/original/`` for CybORG); a combination whose report exists is not run again (the command
 resumes). Then writes ``OUT/robustness.md`` (and ``.json``) from every report under ``OUT``: one
 row per blue, one column per (engine, red team), mean +- standard error (n).
 """
@@ -23,6 +23,7 @@ from acdzero_jax.envs.cc4.constants import RED_TEAMS
 from acdzero_jax.envs.cc4.policies import POLICIES
 
 ENGINES = ("jax", "cyborg")
+FOLDER = {"jax": "ours", "cyborg": "original"}  # OUT/<folder>/: reports of each engine
 
 
 def parse_args(argv=None):
@@ -49,7 +50,7 @@ def run(a) -> int:
 
     for blue in a.blue:
         for red in a.reds:
-            out = Path(a.out) / a.engine / f"{label(blue)}--{red}.json"
+            out = Path(a.out) / FOLDER[a.engine] / f"{label(blue)}--{red}.json"
             if out.exists():
                 print(f"[{label(blue)} vs {red}, {a.engine}] done earlier: {out}", flush=True)
                 continue
@@ -65,7 +66,7 @@ def table(out: Path) -> dict:
     """The robustness table from every report under ``out`` (written as ``robustness.md/.json``)."""
     cells: dict[str, dict[str, dict]] = {}
     for engine in ENGINES:
-        for f in sorted((out / engine).glob("*--*.json")):
+        for f in sorted((out / FOLDER[engine]).glob("*--*.json")):
             blue, red = f.stem.rsplit("--", 1)
             rep = json.loads(f.read_text())
             cells.setdefault(blue, {})[f"{engine}:{red}"] = {
@@ -79,7 +80,7 @@ def table(out: Path) -> dict:
             f"{row[c]['mean']:.1f} +- {row[c]['se']:.1f} ({row[c]['n']})" if c in row else "" for c in cols) + " |")
     seeds = sorted({v["seed"] for row in cells.values() for v in row.values()})
     lines += ["", f"(mean official score +- standard error (episodes); evaluation seeds {seeds}; reports: "
-              f"`{out}/ENGINE/BLUE--RED.json`, each with its `cc4_eval` command.)"]
+              f"`{out}/{{ours,original}}/BLUE--RED.json`, each with its `cc4_eval` command.)"]
     (out / "robustness.md").write_text("\n".join(lines) + "\n")
     (out / "robustness.json").write_text(json.dumps(cells, indent=1))
     print("\n".join(lines))

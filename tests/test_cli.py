@@ -155,7 +155,7 @@ def test_other_red_teams_from_the_command_line(tmp_path, capsys):
 
     argv = ["--blue", "random", "--reds", "discovery_fsm", "--episodes", "1", "--out", str(tmp_path)]
     assert red_teams.main(argv) == 0  # cc4_eval --red discovery_fsm, then the table
-    rep = json.loads((tmp_path / "jax" / "random--discovery_fsm.json").read_text())
+    rep = json.loads((tmp_path / "ours" / "random--discovery_fsm.json").read_text())
     assert rep["red"] == "discovery_fsm" and rep["score_mean"] < 0 and "--red discovery_fsm" in rep["command"]
     assert "| random | " in (tmp_path / "robustness.md").read_text()
     capsys.readouterr()
