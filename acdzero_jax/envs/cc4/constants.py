@@ -305,10 +305,9 @@ RED_PRIORITISE_SERVERS = np.array([False, True, False, False])  # ``prioritise_s
 # (Sleep always), each parameter uniform among its known values. Which parameters each verb takes
 # (besides ``session`` and ``agent``): an IP, a hostname, both (Withdraw) or a subnet (DRS).
 RS_COMMANDS = (R_DRS, R_ASD, R_SSD, R_DD, R_ERS, R_PE, R_IMP, R_DEG, R_WD, R_SLEEP)
-RS_NEEDS_SUBNET = np.array([v == R_DRS for v in RS_COMMANDS])
-RS_NEEDS_IP = np.array([v in (R_ASD, R_SSD, R_DD, R_ERS, R_WD) for v in RS_COMMANDS])
-RS_NEEDS_NAME = np.array([v in (R_PE, R_IMP, R_DEG, R_WD) for v in RS_COMMANDS])
-RS_NEEDS_SESSION = np.array([v != R_SLEEP for v in RS_COMMANDS])  # the hostname is the target
+RS_PARAMS = ("session", "subnet", "ip", "name")
+RS_NEEDS = np.array([[v != R_SLEEP, v == R_DRS, v in (R_ASD, R_SSD, R_DD, R_ERS, R_WD), v in (R_PE, R_IMP, R_DEG, R_WD)]
+                     for v in RS_COMMANDS])  # [10, 4]: bool, the command takes that parameter (name: its target)
 P_PRIORITISE_SERVER = 0.75
 
 # Exploits (spec §5.6): applicability weights; SQLInjection needs 3390 and (80 or 443).

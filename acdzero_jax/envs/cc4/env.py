@@ -109,7 +109,7 @@ class CC4Env:
         if cfg.red:
             with jax.named_scope("red_decide"):
                 u_team = None if cfg.fsm_only else uniforms16(jax.random.fold_in(key, 1), 3 * C.N_RED).reshape(C.N_RED, 3)
-                red = red_mod.decide(red, u_red, u_team)
+                red = red_mod.decide(red, u_red, u_team, cfg.team_indices)
         alive_at_start = red.sess_alive
 
         # Execution: blue (Block/Allow first), green, red.

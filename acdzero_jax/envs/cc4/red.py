@@ -106,8 +106,8 @@ _USES_PRIORITY = jnp.asarray(C.RED_USES_PRIORITY)
 _PRIORITISE_SERVERS = jnp.asarray(C.RED_PRIORITISE_SERVERS)
 _LOCAL_IS_SERVER = jnp.asarray(C.RED_LOCAL_IS_SERVER)
 _RS_COMMANDS = jnp.asarray(C.RS_COMMANDS, jnp.int32)
-_RS_NEEDS = {k: jnp.asarray(v) for k, v in (("session", C.RS_NEEDS_SESSION), ("subnet", C.RS_NEEDS_SUBNET),
-                                            ("ip", C.RS_NEEDS_IP), ("name", C.RS_NEEDS_NAME))}
+_RS_NEEDS = jnp.asarray(C.RS_NEEDS)  # [10, 4]: session, subnet, ip, name
+_RS_TARGETS_NAME = jnp.asarray(C.RS_NEEDS[:, C.RS_PARAMS.index("name")])
 _FSM_SUCCESS = jnp.asarray(C.FSM_SUCCESS).astype(jnp.int32)
 _RED_DURATION = jnp.asarray(C.RED_DURATION)
 _HOST_OWNER = jnp.asarray(C.HOST_RED_OWNER)
@@ -267,22 +267,24 @@ def _random_select(red: RedState, u_team):
     DiscoverDeception) or a uniform known hostname (PrivilegeEscalate, Impact, Degrade, Withdraw).
     The session and the subnet are drawn as for every team. ``u_team``: float[R, 3]."""
     known_ip = red.host_state != C.H_UNKNOWN  # every IP seen in an observation (F included)
-    have = {"session": red.known_ids.any(1), "subnet": red.known_subnets.any(1), "ip": known_ip.any(1),
-            "name": red.hostname_known.any(1)}
-    ok = ((~_RS_NEEDS["session"] | have["session"][:, None]) & (~_RS_NEEDS["subnet"] | have["subnet"][:, None])
-          & (~_RS_NEEDS["ip"] | have["ip"][:, None]) & (~_RS_NEEDS["name"] | have["name"][:, None]))  # [R, 10]
+    have = jnp.stack([red.known_ids.any(1), red.known_subnets.any(1), known_ip.any(1),
+                      red.hostname_known.any(1)], axis=1)  # [R, 4], in C.RS_PARAMS order
+    ok = ~(_RS_NEEDS[None] & ~have[:, None, :]).any(-1)  # [R, 10]
     command, _ = choose_uniform(ok, u_team[:, 0])
     ip, _ = choose_uniform(known_ip, u_team[:, 1])
     name, _ = choose_uniform(red.hostname_known, u_team[:, 2])
-    return _RS_COMMANDS[command], jnp.where(_RS_NEEDS["name"][command], name, ip)
+    return _RS_COMMANDS[command], jnp.where(_RS_TARGETS_NAME[command], name, ip)
 
 
-def decide(red: RedState, u: jnp.ndarray, u_team: jnp.ndarray | None = None) -> RedState:
+def decide(red: RedState, u: jnp.ndarray, u_team: jnp.ndarray | None = None,
+           teams: tuple[int, ...] = (C.RT_FSM,)) -> RedState:
     """Action intake for the red agents at the start of a step, then one tick for all.
 
     ``u``: float[R, N_RED_UNIFORMS]; columns 0-3 are used here. ``u_team``: float[R, 3], the
     extra draws of the other red teams' host choice; ``None`` when every episode's red is the
     FiniteStateRedAgent (``CC4Config.fsm_only``: uniform host, the FSM table, no extra draws).
+    ``teams`` (static, ``CC4Config.team_indices``): the teams the episodes may play; a rule of a
+    team that cannot occur is not computed.
     """
     deciding = red.active & (red.act_remaining <= 0)
     hs = red.host_state
@@ -296,7 +298,7 @@ def decide(red: RedState, u: jnp.ndarray, u_team: jnp.ndarray | None = None) -> 
         probs = _ACTION_PROBS[red.team]
     state = jnp.take_along_axis(hs, host[:, None], axis=1)[:, 0]
     verb = jnp.where(any_host, choose_weighted(probs[state], u[:, 1]), C.R_SLEEP)
-    if u_team is not None:
+    if u_team is not None and C.RT_RANDOM in teams:
         rs_verb, rs_host = _random_select(red, u_team)
         rs = red.team == C.RT_RANDOM
         verb, host = jnp.where(rs, rs_verb, verb), jnp.where(rs, rs_host, host)

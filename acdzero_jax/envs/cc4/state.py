@@ -64,9 +64,14 @@ class CC4Config:
         return self.steps - 1
 
     @property
+    def team_indices(self) -> tuple[int, ...]:
+        """The red teams of ``red_team``, as indices into ``C.RED_TEAMS`` (static)."""
+        return tuple(C.RED_TEAMS.index(n) for n, _ in self.red_team)
+
+    @property
     def fsm_only(self) -> bool:
         """Red is the official FiniteStateRedAgent in every episode (the fast path of ``step``)."""
-        return self.red_team == (("fsm", 1.0),)
+        return self.team_indices == (C.RT_FSM,)
 
 
 def red_team_mixture(spec) -> tuple[tuple[str, float], ...]:

@@ -72,7 +72,7 @@ def snapshot_services(topo: Topology) -> jax.Array:
 def _draw_team(key: jax.Array, cfg: CC4Config) -> jax.Array:
     """This episode's red team: drawn from ``cfg.red_team`` (from a key of its own, so that a
     single-team config leaves every other draw of the episode unchanged)."""
-    index = jnp.asarray([C.RED_TEAMS.index(n) for n, _ in cfg.red_team], jnp.int32)
+    index = jnp.asarray(cfg.team_indices, jnp.int32)
     if len(cfg.red_team) == 1:
         return index[0]
     p = jnp.asarray([w for _, w in cfg.red_team], jnp.float32)
@@ -123,7 +123,7 @@ def initial_state(key: jax.Array, topo: Topology, cfg: CC4Config) -> CC4State:
         team=_draw_team(key, cfg),
         hostname_known=jnp.zeros((NR, C.RED_LOCAL), bool).at[0, jnp.asarray(C.RED_G2L)[0, start]].set(True),
     )
-    if any(name == "random_select" for name, _ in cfg.red_team):
+    if C.RT_RANDOM in cfg.team_indices:
         red = _osint_knowledge(red, jax.random.fold_in(key, 0x051), topo, prior)
     return CC4State(topo=topo, t=jnp.zeros((), jnp.int32), hosts=hosts, blue=blue, red=red)
 
