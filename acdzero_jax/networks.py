@@ -18,6 +18,9 @@ touching ``search.py`` or ``train.py``:
 * ``dynamics(params, latent, keys, action) -> (next_latent f32[L], reward f32[])``: the action is
   projected to an embedding (verb embedding + projected target key), a GRU cell advances the
   latent state, the reward head ``R(s, a)`` predicts the (scaled) reward of the decision.
+* ``host_head(params, keys) -> f32[48]`` (optional, ``None`` if the networks have none): one logit
+  per host node of the target layout, read only by training's auxiliary red-presence loss
+  (``TrainConfig.red_probe_coef``); search and deployment never call it.
 
 The actor ``pi_theta`` used by PPO and at deployment is ``predict(represent(obs))`` -- the root
 prior -- and the critic is its value: actor, critic and search share ``h`` (one representation
@@ -69,8 +72,15 @@ class NetworkConfig:
     # for them, but every network function is compiled for two graph sizes); off in "smoke", whose
     # runs are dominated by compilation
     compact_graphs: bool = True
+    # a linear head on the host keys giving one logit per host node (``AgentNetworks.host_head``),
+    # trained only by the auxiliary red-presence loss (``TrainConfig.red_probe_coef``, which turns
+    # it on); target-layout representations ("gnn", "gcn") only
+    host_head: bool = False
 
     def __post_init__(self):
+        if self.host_head and self.representation == "mlp":
+            raise ValueError("NetworkConfig.host_head needs one key per host (representation 'gnn' or 'gcn'); "
+                             "the flat MLP has one key per action")
         if self.representation not in ("gnn", "gcn", "mlp"):
             raise ValueError(f"NetworkConfig.representation must be 'gnn', 'gcn' or 'mlp', got {self.representation!r}")
         for name in ("hidden", "latent", "key", "head_hidden"):
@@ -104,6 +114,7 @@ class AgentNetworks:
     # and returns the same Root as for their full graphs; search and training then pass those
     # (``agent.map_agents``). False for a fork's network unless it declares so.
     compact_graphs: bool = False
+    host_head: Callable[[Params, jax.Array], jax.Array] | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -419,12 +430,22 @@ class ACDZeroNet(nn.Module):
         self.representation = rep(self.cfg)
         self.dynamics_net = Dynamics(self.cfg)
         self.prediction = Prediction(self.cfg)
+        if self.cfg.host_head:
+            self.host_logit = nn.Dense(1)
 
     def __call__(self, obs):  # used for init: touches every submodule
         root = self.representation(obs)
         logits, value = self.prediction(root.latent, root.keys)
         nxt, reward = self.dynamics_net(root.latent, root.keys, jnp.int32(0))
+        if self.cfg.host_head:
+            self.host_heads(root.keys)
         return logits, value, nxt, reward
+
+    def host_heads(self, keys):
+        _check_key_rows(keys)
+        if keys.shape[0] != N_TARGETS:
+            raise ValueError("the host head reads target-layout keys (one per host node)")
+        return self.host_logit(keys[:G.N_HOST])[:, 0]
 
     def represent(self, obs):
         return self.representation(obs)
@@ -474,6 +495,7 @@ def make_networks(cfg: NetworkConfig) -> AgentNetworks:
         dynamics=lambda p, latent, keys, a: net.apply(p, latent, keys, a, method=ACDZeroNet.dynamics),
         config=cfg,
         compact_graphs=kind == "graph" and cfg.compact_graphs,
+        host_head=(lambda p, keys: net.apply(p, keys, method=ACDZeroNet.host_heads)) if cfg.host_head else None,
     )
 
 

@@ -93,6 +93,14 @@ class TrainConfig:
     # Telescoping over time, it leaves the optimal policy unchanged (Ng et al. 1999) but credits a
     # Remove / Restore that clears red at once. 0 = off. The policy still sees only blue's view.
     red_shaping: float = 0.0
+    # Auxiliary red-presence loss, in training only (a privileged label, as the shaping above): a
+    # linear head on each host node's key (``NetworkConfig.host_head``, switched on by this) is
+    # trained with a binary cross-entropy to predict whether the host holds red (the simulator's
+    # true state at the observation's step), averaged over the agent's existing hosts at its
+    # decision points and weighted by this coefficient. The policy scores a host action with the
+    # same keys, so the representation is pushed to carry what the alerts say about compromise.
+    # The deployed policy still sees only blue's view; the head is never used to act. 0 = off.
+    red_probe_coef: float = 0.0
     value_loss: str = "huber"  # huber (delta 1, in scaled units) | mse
     act_with: str = "search"  # search (the paper) | actor: the search only provides distillation targets
     warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
@@ -146,6 +154,11 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.act_with must be 'search' or 'actor', got {self.act_with!r}")
         if not 0.0 <= self.warmup < 1.0:
             raise ValueError(f"TrainConfig.warmup must be in [0, 1), got {self.warmup}")
+        if self.red_probe_coef < 0.0:
+            raise ValueError(f"TrainConfig.red_probe_coef must be >= 0, got {self.red_probe_coef}")
+        if self.red_probe_coef and self.algo not in ("acdzero", "gcn_ppo"):
+            raise ValueError(f"red_probe_coef needs a graph learner with per-host keys (acdzero, gcn_ppo), "
+                             f"got algo {self.algo!r}")
         if self.red_shaping < 0.0:
             raise ValueError(f"TrainConfig.red_shaping must be >= 0, got {self.red_shaping}")
         if not 0.0 <= self.team_credit <= 1.0:
@@ -173,6 +186,8 @@ class TrainConfig:
         rep = {"acdzero": "gnn", "gcn_ppo": "gcn", "ppo_flat": "mlp", "dqn_flat": "mlp"}[cfg.algo]
         if cfg.net.representation != rep and cfg.algo != "acdzero":
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, representation=rep))
+        if cfg.red_probe_coef and not cfg.net.host_head:
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, host_head=True))
         if cfg.ablate == "no_distill" or not cfg.uses_search:
             cfg = dataclasses.replace(cfg, distill_coef=0.0)
         if cfg.ablate == "no_dirichlet":
@@ -195,6 +210,7 @@ class Transition(NamedTuple):
     deferred: jax.Array  # bool[E, 5]: idle but beyond the search capacity (waited a step)
     root_value: jax.Array  # f32[E, 5]: the search's root value (diagnostics)
     search_differs: jax.Array  # bool[E, 5]: the search chose another action than the actor's argmax
+    host_red: jax.Array  # bool[E, H]: true state at the observation's step (training targets only)
 
 
 class Batch(NamedTuple):
@@ -214,6 +230,7 @@ class Batch(NamedTuple):
     pi: jax.Array  # f32[..., A]: search policy (distillation target)
     advantage: jax.Array  # f32: normalised semi-MDP GAE advantage
     target: jax.Array  # f32: value target (lambda-return)
+    red_label: jax.Array  # bool[..., 48]: each host node holds red (true state; red_probe_coef only)
     unroll_action: jax.Array  # int32[K, ...]: action of chain decision k
     unroll_reward: jax.Array  # f32[K, ...]: its reward target
     unroll_value: jax.Array  # f32[K, ...]: value target of chain decision k + 1
@@ -221,7 +238,7 @@ class Batch(NamedTuple):
     distill_scale: jax.Array  # f32[]: warm-up ramp of the distillation weight
 
 
-PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target")
+PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target", "red_label")
 UNROLL_FIELDS = ("unroll_action", "unroll_reward", "unroll_value", "unroll_valid")
 
 
@@ -374,6 +391,30 @@ def distill_kl(pi, logp_all, w):
     return (kl * w).sum() / jnp.maximum(w.sum(), 1.0)
 
 
+_AGENT_SLOTS = jnp.asarray(np.maximum(G.AGENT_SLOTS, 0))  # [5, 48] host slot of each host node
+_SLOT_VALID = jnp.asarray(G.AGENT_SLOTS >= 0)
+
+
+def host_nodes(obs, agent):
+    """bool[..., 48]: the agent's host nodes that exist (``obs``: observations ``[...]``)."""
+    return obs.host_exists[..., _AGENT_SLOTS[agent]] & _SLOT_VALID[agent]
+
+
+def red_labels(host_red):
+    """bool[..., 5, 48] from the true state ``host_red`` bool[..., H]: each agent's host nodes holding red."""
+    return host_red[..., _AGENT_SLOTS] & _SLOT_VALID
+
+
+def red_probe_loss(logits, label, exists, w):
+    """Binary cross-entropy of per-host logits ``[M, 48]`` against ``label``, averaged over the existing
+    host nodes of the decision points (``w`` [M]); also returns the accuracy of ``logit > 0``."""
+    y = label.astype(jnp.float32)
+    bce = optax.sigmoid_binary_cross_entropy(logits, y)
+    m = exists.astype(jnp.float32) * w[:, None]
+    denom = jnp.maximum(m.sum(), 1.0)
+    return (bce * m).sum() / denom, (((logits > 0) == label) * m).sum() / denom
+
+
 def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
     """``loss_fn(params, agent, mb) -> (loss, info)`` for one agent (vmapped by the update).
 
@@ -420,9 +461,15 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
         loss = l_ppo + mb.distill_scale * cfg.distill_coef * l_kl + cfg.value_coef * l_value - cfg.ent_coef * entropy
         ratio = jnp.exp(logp - logp_b)
         clipped = (jnp.abs(ratio - 1) > cfg.clip_eps).astype(jnp.float32)
-        return loss, {"loss": loss, "ppo": l_ppo, "kl_distill": l_kl, "value": l_v, "value_unroll": l_vk,
-                      "reward_unroll": l_r, "entropy": entropy, "clip_frac": (clipped * w).sum() / n,
-                      "approx_kl": ((logp_b - logp) * w).sum() / n}
+        info = {"loss": loss, "ppo": l_ppo, "kl_distill": l_kl, "value": l_v, "value_unroll": l_vk,
+                "reward_unroll": l_r, "entropy": entropy, "clip_frac": (clipped * w).sum() / n,
+                "approx_kl": ((logp_b - logp) * w).sum() / n}
+        if cfg.red_probe_coef:
+            l_probe, acc = red_probe_loss(jax.vmap(nets.host_head, in_axes=(None, 0))(params, root.keys),
+                                          mb.red_label, host_nodes(obs, agent), w)
+            loss = loss + cfg.red_probe_coef * l_probe
+            info.update(loss=loss, red_probe=l_probe, red_probe_acc=acc)
+        return loss, info
 
     return loss_fn
 
@@ -492,7 +539,8 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         tr = Transition(obs=obs, action=d.action, decision=d.decision, valid=d.valid, logp=d.behaviour_logp,
                         pi=d.search_policy, value=d.value,
                         reward=reward, done=done, deferred=d.deferred,
-                        root_value=d.root_value, search_differs=d.search_differs)
+                        root_value=d.root_value, search_differs=d.search_differs,
+                        host_red=ts.extras.host_red_user | ts.extras.host_red_root)
         return (params, env_state, ts2, ep_score, done_scores, act_search), tr
 
     def critic(params, obs):
@@ -586,6 +634,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         pk = lambda x: jnp.moveaxis(x, 3, 0)  # noqa: E731  [K, T, E, 5] -> [5, K, T, E]
         batch = Batch(obs=traj.obs, action=pa(traj.action), decision=pa(dec), valid=pa(traj.valid),
                       logp=pa(traj.logp), pi=pa(traj.pi), advantage=pa(adv_n), target=pa(tgt),
+                      red_label=pa(red_labels(traj.host_red)),
                       unroll_action=pk(u_act), unroll_reward=pk(u_rew), unroll_value=pk(u_val),
                       unroll_valid=pk(u_ok), distill_scale=ramp)
         stats = {"episodes": n_done, "score_sum": score_sum, "decisions": dec.sum(), "decision_frac": w.mean(),

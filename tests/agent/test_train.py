@@ -238,3 +238,41 @@ def test_config_validation():
     assert TrainConfig(ablate="no_dirichlet").resolved().search.dirichlet_fraction == 0.0
     assert TrainConfig(ablate="no_distill").resolved().distill_coef == 0.0
     assert not TrainConfig(ablate="no_mcts").uses_search
+
+
+def test_red_probe_loss_hand_computed_and_labels_follow_the_agent_slots():
+    from acdzero_jax.envs.cc4 import obs_graph as G
+    from acdzero_jax.train import red_labels, red_probe_loss
+
+    logits = jnp.array([[0.0, 2.0, -1.0], [1.0, 1.0, 1.0]])
+    label = jnp.array([[True, True, False], [False, True, True]])
+    exists = jnp.array([[True, True, False], [True, True, True]])
+    w = jnp.array([1.0, 0.0])  # the second sample is a busy step: no weight
+    loss, acc = red_probe_loss(logits, label, exists, w)
+    expect = (np.log(2.0) + np.log1p(np.exp(-2.0))) / 2
+    np.testing.assert_allclose(float(loss), expect, rtol=1e-6)
+    assert float(acc) == 0.5  # logit 0 -> "no red" against a red host; logit 2 right
+    host_red = jnp.zeros(137, bool).at[int(G.AGENT_SLOTS[2, 3])].set(True)
+    lab = np.asarray(red_labels(host_red))
+    assert lab.shape == (5, G.N_HOST) and lab.sum() == 1 and lab[2, 3]
+
+
+def test_red_probe_coef_trains_the_host_head_and_leaves_the_default_networks_alone():
+    assert not SMOKE.resolved().net.host_head
+    cfg = dataclasses.replace(SMOKE, red_probe_coef=1.0)
+    assert cfg.resolved().net.host_head
+    init, _, train = make_train(cfg)
+    runner = jax.jit(init)(jax.random.key(2))
+    runner, batch, _ = jax.jit(train.collect)(runner)
+    assert batch.red_label.shape == (5, SMOKE.rollout_steps, SMOKE.n_envs, 48)
+    opt = jax.jit(train.optimise)
+    params, opt_state = runner.params, runner.opt_state
+    probe = []
+    for _ in range(6):
+        params, opt_state, m = opt(params, opt_state, batch, jax.random.key(0))
+        probe.append(float(m["red_probe"]))
+    assert probe[-1] < probe[0], probe
+    with pytest.raises(ValueError, match="red_probe_coef"):
+        TrainConfig(algo="ppo_flat", red_probe_coef=1.0)
+    with pytest.raises(ValueError, match="host_head"):
+        NETWORK_PRESETS["smoke"].__class__(representation="mlp", host_head=True)
