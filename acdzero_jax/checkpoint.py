@@ -93,6 +93,7 @@ def load_state(run_dir: str | Path, template, obs: dict | None = None):
 # Fields added to the state after checkpoints were written, restored from the template: none of
 # them changes what the run does from there (``_fill_added_fields``).
 _ADDED_RED_FIELDS = ("team", "hostname_known")
+_ADDED_HOST_FIELDS = ("decoy_pids", "decoy_svc_pid", "sus_pids")
 
 
 def _fill_added_fields(raw: dict, target: dict) -> dict:
@@ -101,6 +102,9 @@ def _fill_added_fields(raw: dict, target: dict) -> dict:
       reads and the next step overwrites);
     * ``RedState.team`` and ``RedState.hostname_known``: every run before them played the
       FiniteStateRedAgent (team 0, the template's), whose decisions never read hostname_known.
+    * the PID fields of ``HostState`` (pids.py): the episodes in flight continue with empty
+      suspicious-PID lists and no decoy processes, and their older sessions with PID 0 (never on
+      a list: Remove cannot kill them until the episode ends); every later episode is exact.
     Anything else missing is still a mismatch."""
     ts, want = raw.get("timestep"), target.get("timestep")
     if isinstance(ts, dict) and isinstance(ts.get("extras"), dict) and isinstance(want, dict):
@@ -108,13 +112,15 @@ def _fill_added_fields(raw: dict, target: dict) -> dict:
         for k, v in want.get("extras", {}).items():
             extras.setdefault(k, v)
         raw = {**raw, "timestep": {**ts, "extras": extras}}
-    env, want_env = raw.get("env_state"), target.get("env_state")
-    if isinstance(env, dict) and isinstance(env.get("red"), dict) and isinstance(want_env, dict):
-        red = dict(env["red"])
-        for k in _ADDED_RED_FIELDS:
-            if k not in red and k in want_env.get("red", {}):
-                red[k] = want_env["red"][k]
-        raw = {**raw, "env_state": {**env, "red": red}}
+    want_env = target.get("env_state")
+    for part, fields in (("red", _ADDED_RED_FIELDS), ("hosts", _ADDED_HOST_FIELDS)):
+        env = raw.get("env_state")
+        if isinstance(env, dict) and isinstance(env.get(part), dict) and isinstance(want_env, dict):
+            have = dict(env[part])
+            for k in fields:
+                if k not in have and k in want_env.get(part, {}):
+                    have[k] = want_env[part][k]
+            raw = {**raw, "env_state": {**env, part: have}}
     return raw
 
 

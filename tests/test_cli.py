@@ -37,6 +37,19 @@ def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
     assert _train(full) == 2
 
 
+def test_a_checkpoint_from_before_pids_resumes(tmp_path):
+    from flax import serialization
+
+    old = tmp_path / "old"
+    assert _train(old, "--total-steps", "32") == 0
+    path = old / "checkpoint" / "state.msgpack"
+    raw = serialization.msgpack_restore(path.read_bytes())
+    for k in ("decoy_pids", "decoy_svc_pid", "sus_pids"):
+        del raw["env_state"]["hosts"][k]
+    path.write_bytes(serialization.msgpack_serialize(raw))
+    assert _train(old, "--total-steps", "64", "--resume") == 0
+
+
 @pytest.fixture(scope="module")
 def trained_baseline(tmp_path_factory):
     """``trained_baseline(algo)``: a smoke run of ``algo``, trained once per module (several tests read it)."""

@@ -65,16 +65,34 @@ def set_services(state, slot, services):
     return state.replace(topo=state.topo.replace(base_services=base), hosts=state.hosts.replace(svc=svc))
 
 
-def add_session(state, agent, slot, abstract=False, root=False, detected=False, t=0):
+def add_session(state, agent, slot, abstract=False, root=False, detected=False, t=0, pid=None):
+    """A red session of ``agent`` on host ``slot``; its process gets ``pid`` (default: one above
+    the host's live top, as a new process would, with increment 1) and, if ``detected``, the PID
+    goes on the monitoring agent's suspicious-PID list."""
+    from acdzero_jax.envs.cc4 import pids
+
+    if pid is None:
+        pid = int(pids.live_top(state.red.sess_host, state.red.sess_alive, state.red.sess_pid,
+                                state.hosts.decoy_pids)[slot]) + 1
     red, ov = red_mod.allocate(state.red, jnp.array([agent]), jnp.array([slot]), jnp.array([True]),
-                               jnp.array([abstract]), jnp.array([detected]), jnp.int32(t), CC4Config())
+                               jnp.array([abstract]), jnp.array([pid]), jnp.int32(t), CC4Config())
     assert int(ov) == 0
+    if detected:
+        state = list_pid(state, slot, pid)
     sid = int(jnp.max(jnp.where(red.sess_alive[agent], jnp.arange(red.sess.shape[1]), -1)))
     if root:
         red = red.replace(sess=red.sess.at[agent, sid].set(red.sess[agent, sid] | (1 << 10)))
     red = red.replace(active=red.active.at[agent].set(True),
                       known_ids=red.known_ids.at[agent, sid].set(red.known_ids[agent, sid] | abstract))
     return state.replace(red=red), sid
+
+
+def list_pid(state, slot, pid):
+    """``state`` with ``pid`` on the suspicious-PID list of host ``slot``."""
+    from acdzero_jax.envs.cc4 import pids
+
+    sus = pids.set_bits(state.hosts.sus_pids, jnp.array([slot]), jnp.array([pid]), jnp.array([True]))
+    return state.replace(hosts=state.hosts.replace(sus_pids=sus))
 
 
 def local(agent, slot) -> int:
@@ -119,3 +137,21 @@ def slot_of(subnet, kind, k):
     """Global slot of ``server_host_k`` (kind='server') or ``user_host_k`` of a subnet."""
     base = int(C.SERVER0_SLOT[subnet])
     return base + (k if kind == "server" else C.MAX_SERVERS + k)
+
+
+def random_play(fields, policy, seed, n_envs, steps=499):
+    """``fields(state, ts)`` after every step of ``n_envs`` episodes of ``policy`` (a reference
+    policy ``(obs, mask, key) -> actions``), stacked ``[n_envs, steps, ...]`` on the host."""
+    def one(key):
+        k0, k1 = jax.random.split(key)
+        state, ts = ENV.reset(k0)
+
+        def body(carry, k):
+            state, ts = carry
+            ka, ks = jax.random.split(k)
+            state, ts = ENV.step(state, policy(ts.observation, ts.observation.action_mask, ka), NO_MSG, ks)
+            return (state, ts), fields(state, ts)
+
+        return jax.lax.scan(body, (state, ts), jax.random.split(k1, steps))[1]
+
+    return jax.device_get(jax.jit(jax.vmap(one))(jax.random.split(jax.random.key(seed), n_envs)))

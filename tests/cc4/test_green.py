@@ -3,6 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import pids
 
 from .helpers import add_session, blue_action, full_topology, quiet_red, reset, slot_of, step, step_many
 
@@ -78,7 +79,9 @@ def test_phishing_creates_a_foothold_for_the_zone_agent():
     sid = int(np.argmax(alive[i, agent]))
     host = int(np.asarray(s.red.sess_host)[i, agent, sid])
     assert C.HOST_RED_OWNER[host] == agent and C.HOST_IS_USER[host]
-    assert bool(np.asarray(s.red.sess_abstract)[i, agent, sid]) and not bool(np.asarray(s.red.sess_detected)[i, agent, sid])
+    assert bool(np.asarray(s.red.sess_abstract)[i, agent, sid])
+    pid = int(np.asarray(s.red.sess_pid)[i, agent, sid])
+    assert 1 <= pid and not bool(pids.test_bits(s.hosts.sus_pids[i], host, pid))  # no event: not listed
     assert bool(np.asarray(s.red.active)[i, agent])
 
 

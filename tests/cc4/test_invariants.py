@@ -4,34 +4,23 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from acdzero_jax.envs.cc4 import CC4Env, constants as C
+from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.policies import random as random_policy, random_unmasked
 
-from .helpers import NO_MSG
+from .helpers import random_play
 
 N_ENVS, T = 6, 499
 
 
+def _fields(state, ts):
+    red = state.red
+    leaves = jax.tree.leaves(state)
+    finite = jnp.array([jnp.isfinite(x).all() for x in leaves if jnp.issubdtype(x.dtype, jnp.floating)]).all()
+    return ts.reward, red.sess_alive, red.sess_host, red.host_state, red.active, state.topo.host_exists, finite
+
+
 def _play(policy, seed):
-    env = CC4Env()
-
-    def one(key):
-        k0, k1 = jax.random.split(key)
-        state, ts = env.reset(k0)
-
-        def body(carry, k):
-            state, ts = carry
-            ka, ks = jax.random.split(k)
-            state, ts = env.step(state, policy(ts.observation, ts.observation.action_mask, ka), NO_MSG, ks)
-            red = state.red
-            obs = (ts.reward, red.sess_alive, red.sess_host, red.host_state, red.active,
-                   state.topo.host_exists, jax.tree.leaves(state))
-            return (state, ts), obs[:6] + (jnp.array([jnp.isfinite(x).all() for x in obs[6]
-                                                      if jnp.issubdtype(x.dtype, jnp.floating)]).all(),)
-
-        return jax.lax.scan(body, (state, ts), jax.random.split(k1, T))[1]
-
-    return jax.device_get(jax.jit(jax.vmap(one))(jax.random.split(jax.random.key(seed), N_ENVS)))
+    return random_play(_fields, policy, seed, N_ENVS, T)
 
 
 @pytest.mark.parametrize("policy,seed", [(random_policy, 0), (random_unmasked, 1)])

@@ -133,8 +133,9 @@ def test_no_red_leak():
 
 def test_what_blue_cannot_see_never_changes_an_observation():
     """Spec §8.3b: services (the initial layout, reliabilities, OTService stopped), red's sessions
-    and privileges, and which contractor-network hosts exist are invisible; states differing only
-    there observe identically (the whole BlueObservation, and both builders' outputs)."""
+    and privileges, process IDs (of red's and the decoys' processes, and the suspicious-PID lists,
+    which only Remove reads) and which contractor-network hosts exist are invisible; states
+    differing only there observe identically (the whole BlueObservation, and both builders' outputs)."""
     state, _ = _obs(3)
     rng = np.random.default_rng(0)
     real = slice(0, C.SVC_D_APACHE)  # the real services; decoy columns are blue's own knowledge
@@ -150,7 +151,9 @@ def test_what_blue_cannot_see_never_changes_an_observation():
     other = state.replace(topo=state.topo.replace(base_services=jnp.asarray(base), host_exists=jnp.asarray(exists)),
                           hosts=state.hosts.replace(svc=jnp.asarray(svc, state.hosts.svc.dtype)))
     other, _ = add_session(other, 1, slot_of(C.RZA, "server", 2), root=True)
-    other, _ = add_session(other, 2, slot_of(C.OZA, "user", 1), root=False)
+    other, _ = add_session(other, 2, slot_of(C.OZA, "user", 1), root=False, detected=True, pid=17)
+    words = jnp.asarray(rng.integers(0, 2 ** 32, other.hosts.sus_pids.shape, dtype=np.uint64).astype(np.uint32))
+    other = other.replace(hosts=other.hosts.replace(sus_pids=words, decoy_svc_pid=other.hosts.decoy_svc_pid + 5))
     assert not np.array_equal(np.asarray(other.hosts.svc), np.asarray(state.hosts.svc))
     for f in (ENV.observe, lambda s: FLAT(ENV.observe(s)), lambda s: GRAPH(ENV.observe(s))):
         jax.tree.map(np.testing.assert_array_equal, f(state), f(other))

@@ -4,6 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import pids
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import red as red_mod
 
@@ -73,7 +74,10 @@ def test_exploit_ssh_creates_detected_shell():
     assert (on.sum(1) == 1).all()
     sid = np.argmax(on, axis=1)
     sess = np.asarray(s.red.sess[:, 1])[np.arange(400), sid]
-    assert ((sess & (1 << 9)) == 0).all() and ((sess & (1 << 11)) != 0).all()  # plain shell, detected
+    assert ((sess & (1 << 9)) == 0).all()  # plain shell
+    pid = np.asarray(s.red.sess_pid[:, 1])[np.arange(400), sid]
+    assert ((pid >= 1) & (pid <= 9)).all()  # the host's first process above its initial ones
+    assert np.asarray(jax.vmap(lambda m, p: pids.test_bits(m, RZA_S0, p))(s.hosts.sus_pids, pid)).all()  # detected
     assert (np.asarray(s.red.host_state[:, 1, local(1, RZA_S0)]) == C.H_U).all()
     assert np.asarray(s.hosts.cmd_file[:, RZA_S0]).all()
     assert np.asarray(ts.observation.proc_event[:, RZA_S0]).all() and np.asarray(ts.observation.net_event[:, RZA_S0]).all()

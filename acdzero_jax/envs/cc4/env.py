@@ -100,6 +100,10 @@ class CC4Env:
         u_red = u[:n_red].reshape(C.N_RED, red_mod.N_RED_UNIFORMS)
         u_green = u[n_red:n_red + n_green].reshape(C.N_USER_SLOTS, green_mod.N_GREEN_UNIFORMS)
         u_blue = u[n_red + n_green:]
+        # PID increments (pids.py) from a key of their own, so the other draws keep their stream
+        n_pid_red = red_mod.N_PID_UNIFORMS
+        u_pid = uniforms16(jax.random.fold_in(key, 2), blue_mod.N_PID_UNIFORMS + n_pid_red)
+        u_pid_blue, u_pid_red = u_pid[n_pid_red:].reshape(C.N_BLUE, 5), u_pid[:n_pid_red]
 
         # Action intake and ticks.
         with jax.named_scope("blue_intake"):
@@ -116,8 +120,8 @@ class CC4Env:
         hosts = state.hosts.replace(proc_event=jnp.zeros_like(state.hosts.proc_event),
                                     net_event=jnp.zeros_like(state.hosts.net_event))
         with jax.named_scope("blue_apply"):
-            blue, hosts, red, exec_verb, exec_host, had_red, red_left, red_on_host = blue_mod.apply(
-                blue, hosts, red, state.topo, executing, index, u_blue)
+            blue, hosts, red, exec_verb, exec_host, had_red, red_left, red_on_host, pid_overflow = blue_mod.apply(
+                blue, hosts, red, state.topo, executing, index, u_blue, u_pid_blue)
 
         overflow = jnp.int32(0)
         lwf = asf = jnp.zeros(C.N_SUBNETS, jnp.int32)
@@ -133,7 +137,9 @@ class CC4Env:
             with jax.named_scope("red_execute"):
                 red, hosts, ex = red_mod.execute(red, hosts, state.topo, blue.blocks, alive_at_start, u_red, t)
             with jax.named_scope("red_end_of_step"):
-                red, overflow = red_mod.end_of_step(red, ex, state.topo, phished, u_red, t, cfg)
+                red, hosts, overflow, pid_over_red = red_mod.end_of_step(red, hosts, ex, state.topo, phished, u_red,
+                                                                         u_pid_red, t, cfg)
+            pid_overflow = pid_overflow + pid_over_red
             # Every executed Impact is scored (whatever its success) if its agent still has a session.
             impact_exec = ex.impact_executed & red.active
             impact_ok = ex.impact_success
@@ -164,6 +170,7 @@ class CC4Env:
             host_exists=state.topo.host_exists,
             red_sessions=red.sess_alive.sum(1).astype(jnp.int32), red_active=red.active,
             red_actions_dropped=dropped.sum().astype(jnp.int32), session_overflow=overflow,
+            pid_overflow=pid_overflow,
         )
         ts = TimeStep(
             step_type=jnp.where(done, LAST, MID).astype(jnp.int32),
@@ -186,5 +193,5 @@ class CC4Env:
             host_red_user=zh, host_red_root=zh, host_impacted=zh, host_degraded=zh,
             host_exists=state.topo.host_exists,
             red_sessions=state.red.sess_alive.sum(1).astype(jnp.int32), red_active=state.red.active,
-            red_actions_dropped=jnp.int32(0), session_overflow=jnp.int32(0),
+            red_actions_dropped=jnp.int32(0), session_overflow=jnp.int32(0), pid_overflow=jnp.int32(0),
         )

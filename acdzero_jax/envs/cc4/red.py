@@ -76,9 +76,10 @@ Documented choices where the original cannot be reproduced literally:
   it for the attacker and re-assigns it at the end of the same step; nothing observes the
   intermediate state). Likewise phishing sessions go straight to the zone's red agent; at most
   two phishing footholds per zone and step are created (more is counted as overflow).
-* PIDs are not modelled: a session is removable by blue's Remove iff its creation raised a
-  process event (SSHBruteForce always, SQLInjection with p = 0.95) and it is unprivileged. PID
-  reuse after a Restore (spec §12) is ignored.
+* Each session records the PID of its process (pids.py): blue's Remove kills it iff it is
+  unprivileged and the PID is on the monitoring agent's suspicious-PID list -- because its
+  creation raised a process event (SSHBruteForce always, SQLInjection with p = 0.95) or because
+  it was given a PID that an earlier, detected shell had (PID reuse, spec §9.2).
 * RedSessionCheck's ``sessions_count == 0`` early exit is not modelled. The count rises with each
   new session and falls when Remove's StopProcess kills one or a session is re-assigned to another
   agent (Restore does not lower it), so it is 0 only when the agent holds no session at all, and
@@ -92,6 +93,7 @@ import numpy as np
 from flax import struct
 
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import pids
 from acdzero_jax.envs.cc4.sampling import choose_uniform, choose_weighted, lowest_set_bit, pack_bits, first_set_index
 from acdzero_jax.envs.cc4.state import (
     SESS_ALIVE, SESS_ROOT, CC4Config, HostState, RedState, Topology, pack_session,
@@ -127,6 +129,7 @@ _BLOCK_SUBNET_ONEHOT = jnp.asarray(
 
 N_RED_UNIFORMS = 10  # uniforms per agent per step used by decide + execute + end_of_step
 MAX_PHISH_PER_ZONE = 2
+N_PID_UNIFORMS = MAX_PHISH_PER_ZONE * C.N_RED + C.N_RED  # PID increments: footholds, then shells
 MAX_NEW_MEMORIES = 2  # port memories handed out per agent and step
 
 
@@ -174,10 +177,11 @@ def local_presence(red: RedState) -> jnp.ndarray:
 # ---------------------------------------------------------------------------------------------
 # Session table helpers
 # ---------------------------------------------------------------------------------------------
-def allocate(red: RedState, agent, host, mask, abstract, detected, t, cfg: CC4Config):
+def allocate(red: RedState, agent, host, mask, abstract, pid, t, cfg: CC4Config):
     """Create sessions for requests ``m`` with ``mask[m]`` (in request order), ids ``max + 1``.
 
-    All arguments are arrays of shape ``[M]`` (``host``: global slot). Abstract sessions also get
+    All arguments are arrays of shape ``[M]`` (``host``: global slot; ``pid``: the PID offset of
+    the session's process, pids.py). Abstract sessions also get
     a free port-memory slot (at most ``MAX_NEW_MEMORIES`` per agent and step). Returns
     ``(red, overflow_count)``.
     """
@@ -200,7 +204,7 @@ def allocate(red: RedState, agent, host, mask, abstract, detected, t, cfg: CC4Co
     pm_slot = jnp.where(has_slot, slot, P)
 
     r = jnp.where(ok, agent, 0)
-    record = pack_session(host, True, abstract, False, detected, jnp.where(has_slot, slot, -1))
+    record = pack_session(host, True, abstract, False, jnp.where(has_slot, slot, -1), pid)
     taken = jnp.where((agent[:, None] == _AGENTS[None, :]) & has_slot[:, None],
                       jnp.uint32(1) << slot.astype(jnp.uint32)[:, None], jnp.uint32(0))  # [M, R]
     red = red.replace(
@@ -462,11 +466,14 @@ def _renumber_to_zero(red: RedState, u) -> RedState:
     return red.replace(sess=sess)
 
 
-def end_of_step(red: RedState, ex: RedExecution, topo: Topology, phished_users, u, t, cfg: CC4Config):
+def end_of_step(red: RedState, hosts: HostState, ex: RedExecution, topo: Topology, phished_users, u, u_pid, t,
+                cfg: CC4Config):
     """New sessions, (de)activation, RedSessionCheck and the knowledge update.
 
     ``phished_users``: bool[80] footholds from this step's green phishing. ``u``: float[R,
-    N_RED_UNIFORMS]; column 9 is used here. Returns ``(red, overflow)``.
+    N_RED_UNIFORMS]; column 9 is used here. ``u_pid``: float[2 * MAX_PHISH_PER_ZONE * R + R], the
+    new processes' PID increments. Returns ``(red, hosts, overflow, pid_overflow)``: ``hosts`` with
+    the detected shells' PIDs on the suspicious-PID lists.
 
     Sessions are created in the original's order: phishing (green phase), exploit shells inside the
     attacker's zone (red phase), then re-assigned foreign shells (end of step). The phishing
@@ -477,15 +484,22 @@ def end_of_step(red: RedState, ex: RedExecution, topo: Topology, phished_users, 
     p_agent, p_host, p_mask, p_over = phishing_requests(phished_users)
     owner = jnp.maximum(_HOST_OWNER[ex.host], 0)
     zeros = jnp.zeros(C.N_RED, bool)
+    # PIDs: footholds first, then the shells by attacking agent, each above the host's live top
+    top = pids.live_top(red.sess_host, red.sess_alive, red.sess_pid, hosts.decoy_pids)
+    pid, pid_over = pids.sequential(top, jnp.concatenate([p_host, ex.host]),
+                                    jnp.concatenate([p_mask, ex.new_shell]), u_pid)
+    p_pid, shell_pid = pid[: p_host.shape[0]], pid[p_host.shape[0]:]
     red, overflow = allocate(
         red,
         agent=jnp.concatenate([p_agent, _AGENTS, owner]),
         host=jnp.concatenate([p_host, ex.host, ex.host]),
         mask=jnp.concatenate([p_mask, ex.new_shell & ~foreign, ex.new_shell & foreign]),
         abstract=jnp.concatenate([jnp.ones_like(p_mask), zeros, ~zeros]),
-        detected=jnp.concatenate([jnp.zeros_like(p_mask), ex.shell_detected, ex.shell_detected]),
+        pid=jnp.concatenate([p_pid, shell_pid, shell_pid]),
         t=t, cfg=cfg)
     overflow = overflow + p_over
+    # the end-of-turn Monitor lists the PID of every shell whose creation raised a process event
+    hosts = hosts.replace(sus_pids=pids.set_bits(hosts.sus_pids, ex.host, shell_pid, ex.new_shell & ex.shell_detected))
 
     active = red.sess_alive.any(1)
     red = _renumber_to_zero(red, u[:, 9])
@@ -521,4 +535,5 @@ def end_of_step(red: RedState, ex: RedExecution, topo: Topology, phished_users, 
     known_subnets = red.known_subnets | (in_block[:, :, None] & _BLOCK_SUBNET_ONEHOT).any(1)
     # Hostnames: listed with its sessions (RedSessionCheck, exploit results) or revealed by PE.
     hostname_known = red.hostname_known | (active[:, None] & (presence | revealed))
-    return red.replace(host_state=hs, known_subnets=known_subnets, hostname_known=hostname_known), overflow
+    red = red.replace(host_state=hs, known_subnets=known_subnets, hostname_known=hostname_known)
+    return red, hosts, overflow, pid_over

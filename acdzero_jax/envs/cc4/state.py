@@ -128,6 +128,12 @@ class HostState:
     esc_file: chex.Array  # bool[H]: escalate.sh left by a privilege escalation (until Restore)
     proc_event: chex.Array  # bool[H]: >= 1 process-creation event during the last step
     net_event: chex.Array  # bool[H]: >= 1 network-connection event during the last step
+    # PIDs (pids.py): offsets above each host's initial processes. Live decoy processes (bitmask),
+    # each decoy kind's current service process (-1 none), and the suspicious-PID list of the blue
+    # agent monitoring the host (bitmask; never cleared; read by Remove, not by the observation).
+    decoy_pids: chex.Array  # uint32[H, pids.N_WORDS]
+    decoy_svc_pid: chex.Array  # int32[H, 4]: Apache, Tomcat, Haraka, Vsftpd
+    sus_pids: chex.Array  # uint32[H, pids.N_WORDS]
 
 
 @struct.dataclass
@@ -145,22 +151,25 @@ class BlueState:
     messages: chex.Array  # bool[B, 8]: messages sent at the last step (delivered to the others)
 
 
-# Packed red session records (one int32 per session id): host slot in bits 0-7, then flags, then
-# the port-memory slot + 1 in bits 12-17 (0 = none). One array keeps allocation/renumbering cheap.
+# Packed red session records (one int32 per session id): host slot in bits 0-7, then flags, the
+# port-memory slot + 1 in bits 12-17 (0 = none) and the PID of the session's process (an offset,
+# pids.py) in bits 18-27. One array keeps allocation/renumbering cheap.
 SESS_HOST_MASK = 0xFF
 SESS_ALIVE = 1 << 8  # a session with this id exists
 SESS_ABSTRACT = 1 << 9  # RedAbstractSession (can be a scan/exploit source)
-SESS_ROOT = 1 << 10  # privileged (escalated)
-SESS_DETECTED = 1 << 11  # its PID is in the defender's suspicious-PID list
+SESS_ROOT = 1 << 10  # privileged (escalated): its process belongs to root
 SESS_PM_SHIFT = 12
+SESS_PM_MASK = 0x3F
+SESS_PID_SHIFT = 18
+SESS_PID_MASK = 0x3FF
 
 
-def pack_session(host, alive, abstract, root, detected, pm_slot):
-    """Packed session record(s); ``pm_slot`` -1 = no port memory."""
+def pack_session(host, alive, abstract, root, pm_slot, pid=0):
+    """Packed session record(s); ``pm_slot`` -1 = no port memory; ``pid``: offset (pids.py)."""
     flag = lambda b, bit: jnp.where(b, bit, 0)  # noqa: E731
     return (jnp.asarray(host, jnp.int32) | flag(alive, SESS_ALIVE) | flag(abstract, SESS_ABSTRACT)
-            | flag(root, SESS_ROOT) | flag(detected, SESS_DETECTED)
-            | ((jnp.asarray(pm_slot, jnp.int32) + 1) << SESS_PM_SHIFT)).astype(jnp.int32)
+            | flag(root, SESS_ROOT) | ((jnp.asarray(pm_slot, jnp.int32) + 1) << SESS_PM_SHIFT)
+            | (jnp.asarray(pid, jnp.int32) << SESS_PID_SHIFT)).astype(jnp.int32)
 
 
 @struct.dataclass
@@ -201,12 +210,12 @@ class RedState:
         return (self.sess & SESS_ROOT) != 0
 
     @property
-    def sess_detected(self):
-        return (self.sess & SESS_DETECTED) != 0
+    def sess_pm(self):
+        return ((self.sess >> SESS_PM_SHIFT) & SESS_PM_MASK) - 1
 
     @property
-    def sess_pm(self):
-        return (self.sess >> SESS_PM_SHIFT) - 1
+    def sess_pid(self):
+        return (self.sess >> SESS_PID_SHIFT) & SESS_PID_MASK
 
 
 @struct.dataclass
@@ -275,6 +284,7 @@ class StepInfo:
     red_active: chex.Array  # bool[R]
     red_actions_dropped: chex.Array  # int32[]: red actions dropped (stale source session)
     session_overflow: chex.Array  # int32[]: session creations lost to the static maxima
+    pid_overflow: chex.Array  # int32[]: processes whose PID offset hit pids.MAX_OFFSET
 
 
 @struct.dataclass

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import pids
 from acdzero_jax.envs.cc4.state import (
     BlueState, CC4Config, CC4State, HostState, RedState, Topology, pack_session,
 )
@@ -88,6 +89,7 @@ def initial_state(key: jax.Array, topo: Topology, cfg: CC4Config) -> CC4State:
         svc=snapshot_services(topo),
         cmd_file=jnp.zeros(H, bool), esc_file=jnp.zeros(H, bool),
         proc_event=jnp.zeros(H, bool), net_event=jnp.zeros(H, bool),
+        decoy_pids=pids.empty_masks(), decoy_svc_pid=jnp.full((H, 4), -1, jnp.int32), sus_pids=pids.empty_masks(),
     )
     blue = BlueState(
         blocks=jnp.zeros((C.N_SUBNETS, C.N_SUBNETS), bool),
@@ -113,7 +115,7 @@ def initial_state(key: jax.Array, topo: Topology, cfg: CC4Config) -> CC4State:
         known_subnets=known_subnets,
         known_ids=jnp.zeros((NR, S), bool).at[0, 0].set(True),
         sess=jnp.zeros((NR, S), jnp.int32).at[0, 0].set(
-            pack_session(start, alive=True, abstract=True, root=False, detected=False, pm_slot=0)),
+            pack_session(start, alive=True, abstract=True, root=False, pm_slot=0)),
         pm_used=jnp.zeros(NR, jnp.uint32).at[0].set(1),
         pm_birth=jnp.zeros((NR, P), jnp.int32),
         pm_scan=jnp.zeros((NR, P, C.RED_LOCAL), jnp.int16),
