@@ -1,7 +1,7 @@
 """Time to score: evaluate the policy snapshots of training runs on validation seeds.
 
-    python -m experiments.cc4_train --preset strong --seed 0 --out runs/strong-s0 --snapshot-every 50
-    python -m experiments.time_to_score --runs runs/strong-s0 runs/gcn-s0 --out results/time_to_score.json
+    python -m experiments.cc4_train --preset cpu-long --seed 0 --out runs/long-s0 --snapshot-every 150
+    python -m experiments.time_to_score --runs runs/long-s0 runs/gcn-s0 --out results/time_to_score.json
 
 For every run folder given, each ``snapshots/uNNNNNN`` policy (written by ``cc4_train
 --snapshot-every``) is evaluated with the official protocol (actor, sampling) on ``--episodes``
