@@ -1,12 +1,14 @@
 """Run the training + evaluation jobs behind RESULTS.md, sequentially and resumably.
 
-    python -m experiments.run_suite --root results/runs [--only NAME ...] [--list]
+    python -m experiments.run_suite --root results/runs [--only NAME ...] [--list] [--smoke]
 
 Each job trains with ``experiments.cc4_train`` into ``ROOT/NAME`` (resuming an unfinished run)
 and evaluates the final policy with ``experiments.cc4_eval`` (100 episodes, seed 12345) into
 ``ROOT/NAME/eval.json`` (for ACDZero runs also ``eval_search.json``, MCTS at evaluation
 temperature 0.1, and ``eval_search_explore.json``, MCTS with its training-time exploration).
-Finished steps are skipped, so the command can be re-run after an interruption.
+Finished steps are skipped, so the command can be re-run after an interruption. ``--smoke`` checks
+the pipeline in a minute: each job's preset becomes ``smoke``, training stops at 32 env-steps and
+each evaluation plays 2 episodes (into ROOT, which must then not be the results folder).
 ``experiments.paper_tables --runs ROOT/*`` turns the results into tables.
 """
 from __future__ import annotations
@@ -51,6 +53,20 @@ JOBS = {
 }
 
 
+def _smoke(args: list[str]) -> list[str]:
+    """A job's training arguments with the smoke preset and 32 env-steps."""
+    out, skip = [], False
+    for i, x in enumerate(args):
+        if skip:
+            skip = False
+            continue
+        if x in ("--preset", "--total-steps"):
+            skip = True
+            continue
+        out.append(x)
+    return ["--preset", "smoke", "--total-steps", "32", *out]
+
+
 def run(cmd: list[str], log: Path) -> int:
     with log.open("a") as f:
         f.write("$ " + " ".join(cmd) + "\n")
@@ -63,16 +79,27 @@ def main(argv=None):
     p.add_argument("--root", default="results/runs")
     p.add_argument("--only", nargs="*", default=None)
     p.add_argument("--list", action="store_true")
+    p.add_argument("--smoke", action="store_true", help="tiny version of every job (a pipeline check)")
     a = p.parse_args(argv)
     if a.list:
         for name, (args, search) in JOBS.items():
             print(f"{name:34s} cc4_train {' '.join(args)}{'  (+ search eval)' if search else ''}")
         return 0
     root = Path(a.root)
+    if a.only and set(a.only) - set(JOBS):
+        print(f"error: unknown job(s) {sorted(set(a.only) - set(JOBS))}; see --list", file=sys.stderr)
+        return 2
+    if a.smoke and root.resolve() == Path("results/runs").resolve():
+        print("error: --smoke would write tiny runs into results/runs; pick another --root", file=sys.stderr)
+        return 2
     py = sys.executable
+    episodes = 2 if a.smoke else EVAL_EPISODES
+    failed = []
     for name, (args, search) in JOBS.items():
         if a.only and name not in a.only:
             continue
+        if a.smoke:
+            args = _smoke(args)
         out = root / name
         out.mkdir(parents=True, exist_ok=True)
         log = out / "suite.log"
@@ -83,6 +110,7 @@ def main(argv=None):
             print(f"[train] {name}", flush=True)
             if run(cmd, log):
                 print(f"  failed (see {log})", flush=True)
+                failed.append(name)
                 continue
         evals = [("eval.json", [])] + ([("eval_search.json", ["--search"]),
                                         ("eval_search_explore.json", ["--search", "--search-explore"])]
@@ -91,8 +119,13 @@ def main(argv=None):
             if (out / fname).exists():
                 continue
             print(f"[eval] {name} {' '.join(extra)}", flush=True)
-            run([py, "-m", "experiments.cc4_eval", "--checkpoint", str(out), "--episodes", str(EVAL_EPISODES),
-                 "--seed", str(EVAL_SEED), "--out", str(out / fname), *extra], log)
+            if run([py, "-m", "experiments.cc4_eval", "--checkpoint", str(out), "--episodes", str(episodes),
+                    "--seed", str(EVAL_SEED), "--out", str(out / fname), *extra], log):
+                print(f"  failed (see {log})", flush=True)
+                failed.append(f"{name} ({fname})")
+    if failed:
+        print(f"{len(failed)} job(s) failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -11,6 +11,7 @@ import importlib
 import os
 import re
 import shlex
+import shutil
 
 import pytest
 
@@ -99,3 +100,168 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
         cfg = importlib.import_module(module).build_config(args)
         if cfg.algo != "dqn_flat":
             cfg.resolved()
+
+
+# ---------------------------------------------------------------------------------------------
+# Every documented command, run in miniature
+# ---------------------------------------------------------------------------------------------
+# Each command runs in-process (its module's ``main``) from a scratch folder in which
+# ``results/checkpoints``, ``results/runs``, ``results/reference`` and ``results/levers`` are the
+# repository's own (read only: committed checkpoints load as documented) and everything else --
+# run folders, reports, figures -- is written fresh. A command is made tiny without changing what
+# it exercises: the smoke preset and a few env-steps for training (a documented ``--resume``
+# resumes a tiny run of its own), two episodes for evaluations, the smallest sizes for benchmarks
+# and probes. Placeholders (RUN_DIR, RUN) are a tiny trained run with snapshots. The default suite
+# runs the first documented command of each module (tests/test_cli.py covers training, resuming
+# and evaluation beside them); the others, mostly a compilation each, are marked slow
+# (``pytest -m slow``), like the few modules whose smallest run takes minutes.
+_LINKED = ("checkpoints", "runs", "reference", "levers")
+_SLOW_MODULES = {"experiments.bench_agent", "experiments.red_teams", "experiments.search_advantage",
+                 "experiments.red_probe"}
+
+
+def _opt(argv, flag, value):
+    """``argv`` with ``flag``'s value(s) replaced by ``value`` (appended when absent)."""
+    if flag in argv:
+        i = argv.index(flag)
+        j = i + 1
+        while j < len(argv) and not argv[j].startswith("--"):
+            j += 1
+        return argv[:i + 1] + [str(value)] + argv[j:]
+    return argv + [flag, str(value)]
+
+
+def miniature(module, argv, run_dir):
+    """The tiny version of a documented command line: ``(argv, needs)`` with ``needs`` one of
+    "" (runs anywhere), "cyborg", "multiprocess", "devices" (several XLA devices) or "slow"."""
+    argv = [str(run_dir) if a in ("RUN_DIR", "RUN") else a for a in argv]
+    name = module.split(".")[1]
+    if "--env" in argv and argv[argv.index("--env") + 1] == "cyborg" or name == "fidelity" \
+            or "--engine" in argv and argv[argv.index("--engine") + 1] == "cyborg":
+        needs = "cyborg"
+    elif "--coordinator" in argv:
+        needs = "multiprocess"
+    elif "--devices" in argv and argv[argv.index("--devices") + 1] not in ("1",):
+        needs = "devices"
+    else:
+        suite = name == "run_suite" and "--list" not in argv  # trains and evaluates a job
+        needs = "slow" if module in _SLOW_MODULES or suite else ""
+    if name == "cc4_train":
+        if "--preset" in argv:
+            argv = _opt(argv, "--preset", "smoke")
+        argv = _opt(argv, "--total-steps", 64 if "--resume" in argv else 32) + ["--no-progress"]
+    elif name in ("cc4_eval", "cc4_view"):
+        if "--record" not in argv or name == "cc4_eval":
+            argv = _opt(argv, "--episodes", 4 if "--record" in argv else 2)
+        argv = _opt(argv, "--batch", 4 if "--record" in argv else 2)
+    elif name == "fidelity":
+        argv = _opt(_opt(argv, "--episodes", 1), "--jax-episodes", 2)
+    elif name == "red_teams":
+        argv = _opt(argv, "--episodes", 2)
+    elif name == "time_to_score":
+        argv = _opt(_opt(argv, "--episodes", 2), "--batch", 2)
+    elif name == "run_suite" and "--list" not in argv:
+        argv = _opt(_opt(argv, "--root", "suite"), "--only", "acdzero-s0") + ["--smoke"]
+    elif name == "search_advantage":
+        argv = _opt(_opt(_opt(argv, "--episodes", 2), "--starts", 100), "--horizons", 2)
+    elif name == "red_probe":
+        argv = _opt(_opt(_opt(argv, "--envs", 4), "--every", 200), "--steps", 5)
+    elif name == "bench_env":
+        argv = _opt(_opt(argv, "--batches", 1), "--env-steps", 2000)
+    elif name == "bench_agent":
+        argv = argv + ["--quick"]
+    return argv, needs
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    """A scratch folder (the commands' working directory) with the repository's committed results
+    linked in and a tiny trained run with snapshots (``runs/tiny``) for the placeholders."""
+    from experiments import cc4_train
+
+    ws = tmp_path_factory.mktemp("docs")
+    (ws / "results").mkdir()
+    for name in _LINKED:
+        os.symlink(os.path.join(ROOT, "results", name), ws / "results" / name)
+    tiny = ws / "runs" / "tiny"
+    assert cc4_train.main(["--preset", "smoke", "--total-steps", "64", "--snapshot-every", "1", "--out", str(tiny),
+                           "--no-progress"]) == 0
+    return ws, tiny
+
+
+def _needs_marks(needs):
+    return {"cyborg": [pytest.mark.cyborg], "multiprocess": [pytest.mark.multiprocess],
+            "devices": [pytest.mark.slow], "slow": [pytest.mark.slow], "": []}[needs]
+
+
+def _marks(i, module, argv):
+    needs = miniature(module, argv, "RUN")[1]
+    first = all(m != module or miniature(m, a, "RUN")[1] for _, m, a in COMMANDS[:i])
+    return _needs_marks(needs if needs or first else "slow")
+
+
+_RUNS = [pytest.param(d, m, a, marks=_marks(i, m, a), id=f"{d}:{m[12:]} {' '.join(a)}"[:90])
+         for i, (d, m, a) in enumerate(COMMANDS)]
+
+
+@pytest.mark.parametrize("doc,module,argv", _RUNS)
+def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monkeypatch):
+    ws, tiny = workspace
+    mini, needs = miniature(module, argv, tiny)
+    if needs == "cyborg":
+        from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable, import_cyborg
+
+        try:
+            import_cyborg()
+        except CybORGUnavailable as e:
+            pytest.skip(f"CybORG is not installed ({e})")
+    monkeypatch.chdir(ws)
+    from experiments import cc4_train
+
+    if module == "experiments.cc4_train" and "--resume" not in mini:  # scratch output, trained afresh
+        out = os.path.realpath(mini[mini.index("--out") + 1])
+        assert not out.startswith(os.path.realpath(ROOT) + os.sep), f"{out}: would write into the repository"
+        shutil.rmtree(out, ignore_errors=True)
+    if "--checkpoint" in mini and not os.path.exists(mini[mini.index("--checkpoint") + 1]):
+        # a run the documentation trains first (in another test, maybe on another worker)
+        assert cc4_train.main(["--preset", "smoke", "--total-steps", "32", "--no-progress",
+                               "--out", mini[mini.index("--checkpoint") + 1]]) == 0
+    if module == "experiments.cc4_train" and "--resume" in mini:  # a run of its own to resume
+        out = mini[mini.index("--out") + 1]
+        if not os.path.exists(os.path.join(out, "checkpoint")):
+            fresh = [x for x in _opt(mini, "--total-steps", 32) if x != "--resume"]
+            if "--preset" not in fresh:
+                fresh = ["--preset", "smoke"] + fresh
+            assert importlib.import_module(module).main(fresh) == 0
+    if module == "experiments.cc4_view" and "--record" in mini:  # the record the README makes first
+        rec = mini[mini.index("--record") + 1]
+        if not os.path.exists(rec):
+            from experiments import cc4_eval
+
+            assert cc4_eval.main(["--policy", "blind_recover", "--episodes", "4", "--batch", "4",
+                                  "--record", os.path.dirname(rec)]) == 0
+    if needs in ("multiprocess", "devices"):
+        _run_in_subprocesses(module, mini, needs)
+        return
+    rc = importlib.import_module(module).main(mini)
+    assert rc in (0, None), f"{doc}: `python -m {module} {' '.join(argv)}` (in miniature: {' '.join(mini)}) exited {rc}"
+
+
+def _run_in_subprocesses(module, mini, needs):
+    """Commands that need several devices or processes run as their own processes: with 4
+    forced host devices, or all processes of a documented multi-process command at once."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    if needs == "devices":
+        env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+        r = subprocess.run([sys.executable, "-m", module, *mini], env=env, capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        return
+    n = int(mini[mini.index("--num-processes") + 1])
+    mini = _opt(mini, "--out", mini[mini.index("--out") + 1] + f"-{mini[mini.index('--process-id') + 1]}")
+    procs = [subprocess.Popen([sys.executable, "-m", module, *_opt(mini, "--process-id", i)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in range(n)]
+    outs = [p.communicate(timeout=900)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), "\n".join(o[-1500:] for o in outs)
