@@ -44,9 +44,10 @@ def parse_args(argv=None):
     p.add_argument("--total-steps", type=int, default=None, help="total env-steps (overrides the preset)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set lr=1e-3 --set net.hidden=64 (repeatable)")
-    p.add_argument("--checkpoint-every", type=int, default=20, help="updates between checkpoints")
-    p.add_argument("--snapshot-every", type=int, default=0,
-                   help="keep the policy every N updates in snapshots/ (0 = off)")
+    p.add_argument("--checkpoint-every", type=int, default=None,
+                   help="updates between checkpoints (default 20; --resume: the run's own)")
+    p.add_argument("--snapshot-every", type=int, default=None,
+                   help="keep the policy every N updates in snapshots/ (0 = off, the default; --resume: the run's own)")
     p.add_argument("--devices", type=int, default=None,
                    help="data parallel: shard the environments over N devices (0 = all, default 1)")
     p.add_argument("--coordinator", default=None, help="multi-host: jax.distributed coordinator host:port")
@@ -108,6 +109,10 @@ def prepare_run(args, out: Path):
         cfg = from_dict(saved["train"])
         if args.total_steps:
             cfg = dataclasses.replace(cfg, total_env_steps=args.total_steps)
+        saving = resolve_saving(args, saved.get("saving"), has_snapshots=(out / "snapshots").is_dir())
+        if saving != saved.get("saving"):  # a later --resume keeps what this one was told
+            saved["saving"] = saving
+            cfg_path.write_text(json.dumps(saved, indent=1))
         return cfg, saved
     if (out / "checkpoint").exists():
         raise ValueError(f"{out} already holds a run; use --resume to continue it or another --out")
@@ -115,10 +120,30 @@ def prepare_run(args, out: Path):
     if cfg.algo != "dqn_flat":
         cfg = cfg.resolved()
     meta = {"preset": args.preset, "seed": args.seed, "train": to_dict(cfg),
+            "saving": resolve_saving(args, None, has_snapshots=False),
             "command": "python -m experiments.cc4_train " + " ".join(sys.argv[1:])}
     out.mkdir(parents=True, exist_ok=True)
     cfg_path.write_text(json.dumps(meta, indent=1))
     return cfg, meta
+
+
+def resolve_saving(args, saved: dict | None, has_snapshots: bool) -> dict:
+    """How often the run checkpoints and keeps snapshots: the flags, else the run's own (``--resume``).
+
+    Sets ``args.checkpoint_every`` / ``args.snapshot_every`` and returns them as the ``saving``
+    record of config.json, so that resuming a run keeps its snapshots coming without repeating the
+    flags. A run from before that record which kept snapshots must be told (no silent gap).
+    """
+    saved = saved or {}
+    if args.snapshot_every is None and "snapshot_every" not in saved and has_snapshots:
+        raise ValueError("--resume: this run kept snapshots/ but its config.json does not record how often; "
+                         "pass --snapshot-every N to keep them coming (or --snapshot-every 0 to stop)")
+    ckpt_every = args.checkpoint_every if args.checkpoint_every is not None else saved.get("checkpoint_every", 20)
+    snap_every = args.snapshot_every if args.snapshot_every is not None else saved.get("snapshot_every", 0)
+    if ckpt_every < 1 or snap_every < 0:
+        raise ValueError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got {ckpt_every} and {snap_every}")
+    args.checkpoint_every, args.snapshot_every = ckpt_every, snap_every
+    return {"checkpoint_every": ckpt_every, "snapshot_every": snap_every}
 
 
 class Logger:

@@ -153,6 +153,24 @@ def test_snapshots_and_time_to_score(tmp_path):
         time_to_score.parse_args(["--runs", str(run), "--seeds", "12345", "--out", str(out)])
 
 
+def test_resume_keeps_the_runs_snapshot_and_checkpoint_intervals(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert _train(run, "--total-steps", "32", "--snapshot-every", "1", "--checkpoint-every", "5") == 0
+    assert _train(run, "--total-steps", "64", "--resume") == 0  # no flags: the run's own
+    assert sorted(p.name for p in (run / "snapshots").iterdir()) == ["u000001", "u000002"]
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["saving"] == {"checkpoint_every": 5, "snapshot_every": 1}
+    # a run from before the record that kept snapshots must say how often, not silently stop
+    del saved["saving"]
+    (run / "config.json").write_text(json.dumps(saved))
+    assert _train(run, "--total-steps", "96", "--resume") == 2
+    assert "--snapshot-every" in capsys.readouterr().err
+    assert _train(run, "--total-steps", "96", "--resume", "--snapshot-every", "0") == 0
+    assert not (run / "snapshots" / "u000003").exists()
+    assert json.loads((run / "config.json").read_text())["saving"]["snapshot_every"] == 0
+    assert _train(tmp_path / "bad", "--checkpoint-every", "0") == 2
+
+
 def test_reference_policies_and_blinding_from_the_command_line(tmp_path):
     for extra in (["--policy", "blind_recover"], ["--policy", "alert_restore", "--blind"]):
         out = tmp_path / "x.json"
