@@ -48,8 +48,8 @@ TRAIN_PRESETS["cpu-fast"] = dataclasses.replace(TRAIN_PRESETS["cpu"], n_epochs=1
 # the 30 % PPO warm-up is then 900k env-steps). Not yet at the issue's -400 target.
 TRAIN_PRESETS["cpu-long"] = dataclasses.replace(TRAIN_PRESETS["cpu"], red_shaping=1.0, total_env_steps=3_000_192)
 # "cpu-strong": `cpu-long` with the auxiliary red-presence loss (``red_probe_coef`` 1.0, training
-# only): the recipe of RESULTS.md's "An auxiliary red-presence loss" (-247 and -276 on eval seed
-# 12345 for seeds 0 and 1, the snapshot chosen on validation seeds within 2 h of training).
+# only): the recipe of RESULTS.md's "An auxiliary red-presence loss" (-247, -276 and -283 on eval
+# seed 12345 for seeds 0, 1 and 2, the snapshot chosen on validation seeds within 2 h of training).
 TRAIN_PRESETS["cpu-strong"] = dataclasses.replace(TRAIN_PRESETS["cpu-long"], red_probe_coef=1.0)
 
 
