@@ -1,0 +1,49 @@
+"""The committed strong-defender checkpoints read the network: blinded they lose clearly, and seeing
+they beat the observation-blind floor (issue "A strong defender": blinding is a test of every
+recipe). Slow: 30 episodes per policy on validation seed 777 (never the evaluation seed 12345)."""
+import glob
+import os
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+STRONG = sorted(glob.glob(os.path.join(ROOT, "results", "checkpoints", "cpu_long_probe-seed*")))
+EPISODES, SEED = 30, 777
+
+
+def _scores(act) -> np.ndarray:
+    from experiments.cc4_eval import evaluate_jax
+
+    return np.asarray(evaluate_jax(act, EPISODES, SEED, EPISODES)["scores"], np.float64)
+
+
+def _margin(a: np.ndarray, b: np.ndarray) -> float:
+    """(mean a - mean b) in standard errors of the difference."""
+    se = np.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b))
+    return float((a.mean() - b.mean()) / se)
+
+
+@pytest.fixture(scope="module")
+def blind_floor():
+    from acdzero_jax.envs.cc4.policies import get_policy
+    from acdzero_jax.envs.cc4.rollout import policy_from_reference
+
+    return _scores(policy_from_reference(get_policy("blind_recover")))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("run", STRONG, ids=os.path.basename)
+def test_a_strong_defender_reads_the_alerts(run, blind_floor):
+    from acdzero_jax.envs.cc4.rollout import blinded
+    from acdzero_jax.loading import load_act
+
+    act, info = load_act(run)
+    assert info["algo"] == "acdzero"
+    seeing, blind = _scores(act), _scores(blinded(act))
+    assert _margin(seeing, blind) > 2.0, (seeing.mean(), blind.mean())
+    assert _margin(seeing, blind_floor) > 2.0, (seeing.mean(), blind_floor.mean())
+
+
+def test_the_strong_checkpoints_are_committed():
+    assert len(STRONG) >= 3, "results/checkpoints/cpu_long_probe-seed* (the strong recipe's seeds) are missing"
