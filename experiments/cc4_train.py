@@ -74,20 +74,33 @@ def build_config(args):
     return apply_overrides(cfg, args.overrides)
 
 
+def init_multi_host(argv=None) -> int:
+    """``jax.distributed.initialize`` for ``--coordinator`` runs, before anything touches a JAX
+    backend (importing the package does: module-level arrays), so the flags are read here first."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--coordinator", default=None)
+    pre.add_argument("--num-processes", type=int, default=None)
+    pre.add_argument("--process-id", type=int, default=None)
+    known, _ = pre.parse_known_args(argv)
+    if not known.coordinator:
+        return 0
+    if known.num_processes is None or known.process_id is None:
+        print("error: --coordinator needs --num-processes and --process-id", file=sys.stderr)
+        return 2
+    import jax
+
+    # CPU collectives across processes (the option only concerns the CPU client)
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(known.coordinator, known.num_processes, known.process_id)
+    return 0
+
+
 def main(argv=None):
+    if init_multi_host(argv):
+        return 2
     args = parse_args(argv)
     from acdzero_jax.runtime import enable_compilation_cache
 
-    if args.coordinator:
-        import jax
-
-        if args.num_processes is None or args.process_id is None:
-            print("error: --coordinator needs --num-processes and --process-id", file=sys.stderr)
-            return 2
-
-        if jax.default_backend() == "cpu":
-            jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     enable_compilation_cache()
     out = Path(args.out)
     try:
