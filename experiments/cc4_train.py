@@ -33,7 +33,7 @@ def parse_args(argv=None):
     from acdzero_jax.train import ABLATIONS, ALGOS
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog=__doc__.split("\n\n", 1)[1])
+                                epilog=__doc__.split("\n\n", 1)[1], parents=[multi_host_parser()])
     p.add_argument("--preset", choices=sorted(TRAIN_PRESETS), default="demo")
     p.add_argument("--algo", choices=ALGOS, default=None, help="default: the preset's (acdzero)")
     p.add_argument("--ablate", choices=[a for a in ABLATIONS if a], default=None)
@@ -50,9 +50,6 @@ def parse_args(argv=None):
                    help="keep the policy every N updates in snapshots/ (0 = off, the default; --resume: the run's own)")
     p.add_argument("--devices", type=int, default=None,
                    help="data parallel: shard the environments over N devices (0 = all, default 1)")
-    p.add_argument("--coordinator", default=None, help="multi-host: jax.distributed coordinator host:port")
-    p.add_argument("--num-processes", type=int, default=None, help="multi-host: total processes")
-    p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     return p.parse_args(argv)
 
@@ -74,14 +71,19 @@ def build_config(args):
     return apply_overrides(cfg, args.overrides)
 
 
+def multi_host_parser() -> argparse.ArgumentParser:
+    """The multi-host flags (read before the package is imported: ``init_multi_host``)."""
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--coordinator", default=None, help="multi-host: jax.distributed coordinator host:port")
+    p.add_argument("--num-processes", type=int, default=None, help="multi-host: total processes")
+    p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
+    return p
+
+
 def init_multi_host(argv=None) -> int:
     """``jax.distributed.initialize`` for ``--coordinator`` runs, before anything touches a JAX
     backend (importing the package does: module-level arrays), so the flags are read here first."""
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--coordinator", default=None)
-    pre.add_argument("--num-processes", type=int, default=None)
-    pre.add_argument("--process-id", type=int, default=None)
-    known, _ = pre.parse_known_args(argv)
+    known, _ = multi_host_parser().parse_known_args(argv)
     if not known.coordinator:
         return 0
     if known.num_processes is None or known.process_id is None:
