@@ -788,10 +788,27 @@ def place(tree, shardings):
     return jax.tree.map(put, tree, shardings)
 
 
+def barrier(name: str, timeout_s: int = 3600):
+    """Wait until every process reaches ``name`` (the coordination service's barrier, not a
+    collective: CPU collectives give up if a peer arrives 30 s late, e.g. still compiling)."""
+    if jax.process_count() == 1:
+        return
+    from jax._src import distributed
+
+    distributed.global_state.client.wait_at_barrier(name, timeout_s * 1000)
+
+
 def gather(tree):
     """Fully addressable host copy of a (possibly multi-process sharded) pytree."""
     if jax.process_count() == 1:
         return jax.device_get(tree)
     from jax.experimental import multihost_utils
 
-    return multihost_utils.process_allgather(tree, tiled=True)
+    def one(x):
+        if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
+            impl = jax.random.key_impl(x)  # typed keys cannot go through numpy: gather their data
+            data = multihost_utils.process_allgather(jax.random.key_data(x), tiled=True)
+            return jax.random.wrap_key_data(data, impl=impl)
+        return multihost_utils.process_allgather(x, tiled=True)
+
+    return jax.tree.map(one, tree)

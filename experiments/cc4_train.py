@@ -212,7 +212,7 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
         init, update = make_dqn_train(cfg)
     else:
         init, update, _ = make_train(cfg)
-    from acdzero_jax.train import gather, jit_sharded, place
+    from acdzero_jax.train import barrier, gather, jit_sharded, place
 
     init_j, update_j, shardings = jit_sharded(init, update, cfg.n_envs, cfg.devices)
     run_obs = ckpt.obs_version("mlp" if cfg.algo == "dqn_flat" else cfg.net.representation)
@@ -240,6 +240,9 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     train_seconds = sum(json.loads(l)["seconds"] for l in (out / "metrics.jsonl").read_text().splitlines()
                         if l.strip()) if main_process else 0.0
     t_start = time.time()
+    if jax.process_count() > 1:  # compile first, then start the first update's collectives together
+        update_j = update_j.lower(runner).compile()
+        barrier("cc4_train:compiled")
     last_saved = start
     compile_s = None
     u = start
@@ -268,8 +271,10 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
                    "seconds": dt, **{k: float(v) for k, v in m.items() if k not in ("episodes", "score_sum")}}
             if main_process:
                 log.log(row)
-            if main_process and args.snapshot_every and (u + 1) % args.snapshot_every == 0:
-                save_snapshot(out, gather(runner.params), cfg, u + 1, int(runner.env_steps), train_seconds, run_obs)
+            if args.snapshot_every and (u + 1) % args.snapshot_every == 0:
+                params = gather(runner.params)  # a collective: every process takes part
+                if main_process:
+                    save_snapshot(out, params, cfg, u + 1, int(runner.env_steps), train_seconds, run_obs)
             if (u + 1) % args.checkpoint_every == 0 or u + 1 == n_updates:
                 state = gather(runner)
                 if main_process:
@@ -281,9 +286,10 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
             log.close()
     from acdzero_jax.config import to_dict
 
+    params = gather(runner.params)
     if not main_process:
         return 0
-    ckpt.save_policy(out, gather(runner.params), {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg), **run_obs,
+    ckpt.save_policy(out, params, {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg), **run_obs,
                                                  "update": u + 1, "env_steps": int(runner.env_steps)})
     png = plot_learning_curve(out)
     wall = time.time() - t_start
