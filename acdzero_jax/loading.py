@@ -1,6 +1,7 @@
 """Turn a run folder (or a reference policy name) into an acting function for evaluation."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 from pathlib import Path
@@ -23,24 +24,43 @@ def load_run_config(run_dir: str | Path):
         raise ckpt.CheckpointError(f"{p}: not a valid run config ({e})") from e
 
 
+def with_search_settings(cfg, items) -> "TrainConfig":
+    """``cfg`` with its ``SearchConfig`` fields changed by ``key=value`` strings (validated)."""
+    from acdzero_jax.config import apply_overrides
+    from acdzero_jax.search import SearchConfig
+
+    keys = [f.name for f in dataclasses.fields(SearchConfig)]
+    for item in items:
+        key = item.split("=", 1)[0].strip()
+        if "=" not in item or key not in keys:
+            raise ValueError(f"search setting {item!r}: expected key=value with key one of {', '.join(keys)}")
+    return apply_overrides(cfg, [f"search.{x.strip()}" for x in items])  # SearchConfig checks the result
+
+
 def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None = None, greedy: bool = False,
-             search_explore: bool = False):
+             search_explore: bool = False, search_set: tuple[str, ...] = ()):
     """``(act(obs, key) -> (flat actions int32[5], messages bool[5, 8]), info)`` for one environment.
 
     ``search=True`` runs the MCTS at evaluation temperature (ACDZero only; with ``search_explore``
     with its training-time exploration instead); otherwise the
     distilled actor acts alone (the paper's deployment mode), sampling from its policy unless
-    ``greedy``. DQN policies are always greedy.
+    ``greedy``. DQN policies are always greedy. ``search_set`` changes the search's settings for
+    this evaluation (``SearchConfig`` fields as ``key=value``, e.g. ``num_simulations=64``); the
+    networks are the checkpoint's.
     """
-    act, params, info = load_policy_fn(run_dir, search, expect_algo, greedy, search_explore)
+    act, params, info = load_policy_fn(run_dir, search, expect_algo, greedy, search_explore, search_set)
     return functools.partial(act, params), info
 
 
 def load_policy_fn(run_dir: str | Path, search: bool = False, expect_algo: str | None = None, greedy: bool = False,
-                   search_explore: bool = False):
+                   search_explore: bool = False, search_set: tuple[str, ...] = ()):
     """``(act(params, obs, key), params, info)``: :func:`load_act` with the parameters as an argument,
     so one compiled evaluation serves every checkpoint of a configuration (e.g. a run's snapshots)."""
     cfg, meta = load_run_config(run_dir)
+    if search_set:
+        if not search:
+            raise ValueError("search settings (--search-set) need --search")
+        cfg = with_search_settings(cfg, search_set)
     if expect_algo and cfg.algo != expect_algo:
         raise ckpt.CheckpointError(f"{run_dir}: checkpoint is algo {cfg.algo!r}, expected {expect_algo!r}")
     if cfg.algo == "dqn_flat":

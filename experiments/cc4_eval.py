@@ -37,6 +37,9 @@ def parse_args(argv=None):
     p.add_argument("--search", action="store_true", help="act with MCTS (temperature 0.1) instead of the actor")
     p.add_argument("--search-explore", action="store_true",
                    help="with --search: search as in training (root noise / Gumbel noise, temperature 1), sampling")
+    p.add_argument("--search-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --search: change a search setting for this evaluation (a SearchConfig field, "
+                        "e.g. --search-set num_simulations=64; repeatable); recorded in the report")
     p.add_argument("--greedy", action="store_true", help="the actor takes its argmax instead of sampling")
     p.add_argument("--blind", action="store_true",
                    help="blind the policy: no event bits, no alert memory, no messages (rollout.blind_observation)")
@@ -56,6 +59,8 @@ def parse_args(argv=None):
         p.error("--blind runs on the embedded simulator only (--env jax)")
     if a.search_explore and not a.search:
         p.error("--search-explore needs --search")
+    if a.search_set and not a.search:
+        p.error("--search-set needs --search")
     return a
 
 
@@ -98,10 +103,11 @@ def load_policy(args):
         from acdzero_jax.loading import load_act
 
         act, info = load_act(args.checkpoint, search=args.search, expect_algo=args.expect_algo,
-                             greedy=args.greedy, search_explore=args.search_explore)
+                             greedy=args.greedy, search_explore=args.search_explore,
+                             search_set=tuple(args.search_set))
         mode = ("search (exploring)" if args.search_explore else "search") if args.search else (
             "greedy actor" if args.greedy else "actor")
-        title = f"{args.checkpoint} ({info['algo']}, {mode})"
+        title = f"{args.checkpoint} ({info['algo']}, {mode}{''.join(', ' + x for x in args.search_set)})"
     if args.blind:
         from acdzero_jax.envs.cc4.rollout import blinded
 
@@ -163,7 +169,7 @@ def main(argv=None):
         print(f"wrote {len(paths)} episode records to {args.record}/ (view: python -m experiments.cc4_view "
               f"--record {paths[0]} --out episode.html)")
     report.update({"env": args.env, "seed": args.seed, "search": args.search,
-                   "search_explore": args.search_explore, "greedy": args.greedy, "blind": args.blind, "red": args.red,
+                   "search_explore": args.search_explore, "search_set": list(args.search_set), "greedy": args.greedy, "blind": args.blind, "red": args.red,
                    "source": args.checkpoint or f"policy:{args.policy}",
                    "algo": info.get("algo", args.policy), "ablate": info.get("ablate", ""),
                    "command": "python -m experiments.cc4_eval " + " ".join(sys.argv[1:] if argv is None else argv)})

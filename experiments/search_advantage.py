@@ -33,6 +33,8 @@ def parse_args(argv=None):
     p.add_argument("--horizons", type=int, nargs="+", default=[20, 100])
     p.add_argument("--seed", type=int, default=777)
     p.add_argument("--search-explore", action="store_true", help="the search as in training (Gumbel noise)")
+    p.add_argument("--search-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a search setting for the search side (SearchConfig field; repeatable), as in cc4_eval")
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
     if a.seed == EVAL_SEED:
@@ -68,7 +70,8 @@ def main(argv=None):
 
     try:
         actor, params, info = load_policy_fn(args.checkpoint)
-        search, _, _ = load_policy_fn(args.checkpoint, search=True, search_explore=args.search_explore)
+        search, _, _ = load_policy_fn(args.checkpoint, search=True, search_explore=args.search_explore,
+                                      search_set=tuple(args.search_set))
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -113,6 +116,7 @@ def main(argv=None):
         summary[str(h)] = paired(d)
     report = {"checkpoint": args.checkpoint, "algo": info.get("algo"), "seed": args.seed, "episodes": args.episodes,
               "starts": args.starts, "horizons": args.horizons, "search_explore": args.search_explore,
+              "search_set": list(args.search_set),
               "summary": summary, "rows": rows, "wall_seconds": time.time() - t0,
               "command": "python -m experiments.search_advantage " + " ".join(sys.argv[1:] if argv is None else argv)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

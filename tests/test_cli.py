@@ -125,6 +125,30 @@ def test_eval_flag_combinations_are_checked(capsys):
         cc4_eval.parse_args(["--policy", "sleep", "--episodes", "0"])
 
 
+def test_search_settings_for_an_evaluation(tmp_path, trained_baseline, capsys):
+    """``--search-set`` changes the search's settings (not the networks) and is recorded; a wrong
+    key, an invalid combination or a use without --search is a clear error."""
+    from acdzero_jax.loading import load_run_config, with_search_settings
+
+    run = trained_baseline("acdzero")
+    cfg, _ = load_run_config(run)
+    new = with_search_settings(cfg, ["num_simulations=3", "pb_c_init=2.0"])
+    assert (new.search.num_simulations, new.search.pb_c_init) == (3, 2.0) and new.net == cfg.net
+    with pytest.raises(ValueError, match="key one of"):
+        with_search_settings(cfg, ["simulations=3"])
+    with pytest.raises(ValueError, match="num_candidates"):  # a Gumbel-only field on the run's pUCT search
+        with_search_settings(cfg, ["num_candidates=4"])
+    out = tmp_path / "e.json"
+    assert cc4_eval.main(["--checkpoint", str(run), "--search", "--search-set", "num_simulations=3",
+                          "--episodes", "2", "--batch", "2", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["search_set"] == ["num_simulations=3"]
+    assert cc4_eval.main(["--checkpoint", str(run), "--search", "--search-set", "bogus=1", "--episodes", "2"]) == 2
+    assert "bogus=1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cc4_eval.parse_args(["--checkpoint", str(run), "--search-set", "num_simulations=3"])
+    assert "--search-set needs --search" in capsys.readouterr().err
+
+
 def test_multi_host_flags_must_come_together(tmp_path, capsys):
     assert cc4_train.main(["--preset", "smoke", "--out", str(tmp_path / "x"), "--coordinator", "127.0.0.1:1"]) == 2
     assert "--num-processes and --process-id" in capsys.readouterr().err
