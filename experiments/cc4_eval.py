@@ -27,6 +27,23 @@ from acdzero_jax.envs.cc4.constants import RED_TEAMS
 from acdzero_jax.envs.cc4.policies import POLICIES as POLICY_NAMES
 
 
+def add_search_args(p: argparse.ArgumentParser):
+    """The flags that make a checkpoint act with its search (``cc4_eval`` and ``cc4_view``)."""
+    p.add_argument("--search", action="store_true", help="act with MCTS (temperature 0.1) instead of the actor")
+    p.add_argument("--search-explore", action="store_true",
+                   help="with --search: search as in training (root noise / Gumbel noise, temperature 1), sampling")
+    p.add_argument("--search-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --search: change a search setting for this evaluation (a SearchConfig field, "
+                        "e.g. --search-set num_simulations=64; repeatable); recorded in the report")
+
+
+def check_search_args(p: argparse.ArgumentParser, a):
+    if a.search_explore and not a.search:
+        p.error("--search-explore needs --search")
+    if a.search_set and not a.search:
+        p.error("--search-set needs --search")
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
@@ -34,12 +51,7 @@ def parse_args(argv=None):
     src.add_argument("--policy", choices=sorted(POLICY_NAMES), help="a reference policy")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--search", action="store_true", help="act with MCTS (temperature 0.1) instead of the actor")
-    p.add_argument("--search-explore", action="store_true",
-                   help="with --search: search as in training (root noise / Gumbel noise, temperature 1), sampling")
-    p.add_argument("--search-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="with --search: change a search setting for this evaluation (a SearchConfig field, "
-                        "e.g. --search-set num_simulations=64; repeatable); recorded in the report")
+    add_search_args(p)
     p.add_argument("--greedy", action="store_true", help="the actor takes its argmax instead of sampling")
     p.add_argument("--blind", action="store_true",
                    help="blind the policy: no event bits, no alert memory, no messages (rollout.blind_observation)")
@@ -57,10 +69,7 @@ def parse_args(argv=None):
         p.error("--episodes must be >= 1")
     if a.blind and a.env != "jax":
         p.error("--blind runs on the embedded simulator only (--env jax)")
-    if a.search_explore and not a.search:
-        p.error("--search-explore needs --search")
-    if a.search_set and not a.search:
-        p.error("--search-set needs --search")
+    check_search_args(p, a)
     return a
 
 

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from acdzero_jax.envs.cc4.policies import POLICIES as POLICY_NAMES
+from experiments.cc4_eval import add_search_args, check_search_args
 
 
 def parse_args(argv=None):
@@ -31,8 +32,7 @@ def parse_args(argv=None):
     p.add_argument("--episodes", type=int, default=1, help="episodes played (as cc4_eval --episodes)")
     p.add_argument("--episode", type=int, default=0, help="which of them to show")
     p.add_argument("--batch", type=int, default=50, help="episodes in parallel per chunk (jax; as cc4_eval)")
-    p.add_argument("--search", action="store_true", help="act with the search instead of the actor")
-    p.add_argument("--search-explore", action="store_true", help="with --search: as in training")
+    add_search_args(p)
     p.add_argument("--greedy", action="store_true", help="the actor takes its argmax instead of sampling")
     p.add_argument("--blind", action="store_true", help="the policy without its alerts (rollout.blind_observation)")
     p.add_argument("--expect-algo", default=None)
@@ -45,8 +45,7 @@ def parse_args(argv=None):
         a.env = "jax"
     if a.episodes < 1 or not 0 <= a.episode < a.episodes:
         p.error(f"--episode must be in [0, --episodes) (got {a.episode} of {a.episodes})")
-    if a.search_explore and not a.search:
-        p.error("--search-explore needs --search")
+    check_search_args(p, a)
     if a.blind and a.env != "jax":
         p.error("--blind runs on the embedded simulator only (--env jax)")
     return a
