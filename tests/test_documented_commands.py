@@ -146,6 +146,8 @@ def miniature(module, argv, run_dir):
     else:
         suite = name == "run_suite" and "--list" not in argv  # trains and evaluates a job
         needs = "slow" if module in _SLOW_MODULES or suite else ""
+    # a documented deeper search (--search-set num_simulations=64): the same flag, a tree a miniature affords
+    argv = ["num_simulations=2" if a.startswith("num_simulations=") else a for a in argv]
     if name == "cc4_train":
         if "--preset" in argv:
             argv = _opt(argv, "--preset", "smoke")
