@@ -774,14 +774,19 @@ def jit_sharded(init, update, n_envs: int, n_devices: int):
     return init_j, update_j, shardings
 
 
+def _is_key(x) -> bool:
+    """A typed PRNG key array (these cannot go through numpy)."""
+    return jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key)
+
+
 def place(tree, shardings):
     """Put host arrays (e.g. a restored checkpoint, identical in every process) onto ``shardings``."""
     if shardings is None:
         return tree
 
     def put(x, s):
-        if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
-            return jax.device_put(x, s)  # typed keys cannot go through numpy
+        if _is_key(x):
+            return jax.device_put(x, s)
         x = np.asarray(x)
         return jax.make_array_from_callback(x.shape, s, lambda idx: x[idx])
 
@@ -805,8 +810,8 @@ def gather(tree):
     from jax.experimental import multihost_utils
 
     def one(x):
-        if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
-            impl = jax.random.key_impl(x)  # typed keys cannot go through numpy: gather their data
+        if _is_key(x):  # gathered through their key data
+            impl = jax.random.key_impl(x)
             data = multihost_utils.process_allgather(jax.random.key_data(x), tiled=True)
             return jax.random.wrap_key_data(data, impl=impl)
         return multihost_utils.process_allgather(x, tiled=True)
