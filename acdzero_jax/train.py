@@ -18,6 +18,9 @@ time, ``vmap`` over environments, search for all 5 agents every step), then ``n_
 * ``L_value``: squared errors of the critic at the root and, over a ``unroll_steps``-step latent
   unroll with the actions actually taken, of the value and reward heads (targets: lambda-returns
   and decision rewards).
+* Optional terms (off by default): ``consistency_coef`` x an EfficientZero-style consistency of
+  the unrolled latents with the encoded observations of the chain's next decisions, and
+  ``red_probe_coef`` x an auxiliary red-presence loss (``TrainConfig``).
 
 Time-extended actions: an agent decides only when idle. Each decision is one transition of a
 semi-MDP: its reward is the discounted sum of the team rewards until the agent's next decision,
@@ -101,6 +104,14 @@ class TrainConfig:
     # same keys, so the representation is pushed to carry what the alerts say about compromise.
     # The deployed policy still sees only blue's view; the head is never used to act. 0 = off.
     red_probe_coef: float = 0.0
+    # Self-supervised consistency of the learned model (EfficientZero, Ye et al. 2021, without its
+    # projection heads, so the ``AgentNetworks`` contract is unchanged): along the latent unroll,
+    # the dynamics' latent after chain decision k's action is pulled towards the encoding ``h`` of
+    # the observation at chain decision k + 1 (its negative cosine similarity, the target under
+    # ``stop_gradient``), weighted by this coefficient. Targets are the minibatch's own samples
+    # (with whole-environment minibatches every chain decision inside the rollout is one; with
+    # ``update_overflow="drop"`` some are left out: metric ``consistency_coverage``). 0 = off.
+    consistency_coef: float = 0.0
     value_loss: str = "huber"  # huber (delta 1, in scaled units) | mse
     act_with: str = "search"  # search (the paper) | actor: the search only provides distillation targets
     warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
@@ -159,6 +170,11 @@ class TrainConfig:
         if self.red_probe_coef and self.algo not in ("acdzero", "gcn_ppo"):
             raise ValueError(f"red_probe_coef needs a graph learner with per-host keys (acdzero, gcn_ppo), "
                              f"got algo {self.algo!r}")
+        if self.consistency_coef < 0.0:
+            raise ValueError(f"TrainConfig.consistency_coef must be >= 0, got {self.consistency_coef}")
+        if self.consistency_coef and (self.algo != "acdzero" or self.unroll_steps < 1):
+            raise ValueError("consistency_coef trains the learned model along the latent unroll: it needs algo "
+                             f"'acdzero' and unroll_steps >= 1 (got {self.algo!r}, {self.unroll_steps})")
         if self.red_shaping < 0.0:
             raise ValueError(f"TrainConfig.red_shaping must be >= 0, got {self.red_shaping}")
         if not 0.0 <= self.team_credit <= 1.0:
@@ -235,11 +251,13 @@ class Batch(NamedTuple):
     unroll_reward: jax.Array  # f32[K, ...]: its reward target
     unroll_value: jax.Array  # f32[K, ...]: value target of chain decision k + 1
     unroll_valid: jax.Array  # bool[K, ...]: chain decision k + 1 exists
+    unroll_next: jax.Array  # int32[K, ...]: ``sample_id`` of chain decision k + 1 (none: >= T * E)
+    sample_id: jax.Array  # int32: the sample's index ``t * E + e`` in its rollout (consistency targets)
     distill_scale: jax.Array  # f32[]: warm-up ramp of the distillation weight
 
 
-PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target", "red_label")
-UNROLL_FIELDS = ("unroll_action", "unroll_reward", "unroll_value", "unroll_valid")
+PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target", "red_label", "sample_id")
+UNROLL_FIELDS = ("unroll_action", "unroll_reward", "unroll_value", "unroll_valid", "unroll_next")
 
 
 def map_batch(b: Batch, obs=None, per_agent=None, unroll=None) -> Batch:
@@ -345,12 +363,20 @@ def semi_mdp_gae(reward, done, decision, value, last_value, gamma, lam):
     return adv, adv + value, g, nidx
 
 
-def unroll_targets(action, option_reward, target, next_decision, decision, k_steps):
-    """Chains of the next ``k_steps`` decisions for the latent unroll ([T, E, 5] inputs).
+class Unroll(NamedTuple):
+    """The chains of :func:`unroll_targets`, each ``[K, T, E, 5]``."""
 
-    Returns arrays ``[K, T, E, 5]``: the action taken at decision ``k-1`` of the chain, the reward
-    target of that decision, the value target at decision ``k`` and whether decision ``k`` exists.
-    """
+    action: jax.Array  # int32: the action taken at chain decision k
+    reward: jax.Array  # f32: its reward target (the option reward)
+    value: jax.Array  # f32: the value target at chain decision k + 1
+    valid: jax.Array  # bool: chain decision k + 1 exists (inside the rollout and the episode)
+    next_t: jax.Array  # int32: the time index of chain decision k + 1 (``T`` if none)
+
+
+def unroll_targets(action, option_reward, target, next_decision, decision, k_steps) -> Unroll:
+    """Chains of the next ``k_steps`` decisions for the latent unroll ([T, E, 5] inputs): chain
+    decision 0 is the sample's own (if it is a decision point), decision k + 1 the agent's next
+    decision after decision k (``next_decision``)."""
     T = action.shape[0]
     e_idx = jnp.arange(action.shape[1])[None, :, None]
     a_idx = jnp.arange(action.shape[2])[None, None, :]
@@ -358,21 +384,18 @@ def unroll_targets(action, option_reward, target, next_decision, decision, k_ste
     def take(x, idx):
         return x[jnp.minimum(idx, T - 1), e_idx, a_idx]
 
-    idx = jnp.broadcast_to(jnp.arange(T)[:, None, None], action.shape)
-    ok = decision
-    acts, rews, vals, oks = [], [], [], []
-    for _ in range(k_steps):
-        acts.append(take(action, idx))
-        rews.append(take(option_reward, idx))
-        nxt = take(next_decision, idx)
-        ok = ok & (nxt < T)
-        vals.append(take(target, nxt))
-        oks.append(ok)
-        idx = nxt
     if not k_steps:
         z = jnp.zeros((0,) + action.shape)
-        return z.astype(jnp.int32), z, z, z.astype(bool)
-    return jnp.stack(acts), jnp.stack(rews), jnp.stack(vals), jnp.stack(oks)
+        return Unroll(z.astype(jnp.int32), z, z, z.astype(bool), z.astype(jnp.int32))
+    idx = jnp.broadcast_to(jnp.arange(T)[:, None, None], action.shape)
+    ok = decision
+    out = []
+    for _ in range(k_steps):
+        nxt = take(next_decision, idx)
+        ok = ok & (nxt < T)
+        out.append(Unroll(take(action, idx), take(option_reward, idx), take(target, nxt), ok, jnp.where(ok, nxt, T)))
+        idx = nxt
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *out)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -415,6 +438,23 @@ def red_probe_loss(logits, label, exists, w):
     return (bce * m).sum() / denom, (((logits > 0) == label) * m).sum() / denom
 
 
+def consistency_targets(sample_id, next_id, latent):
+    """The encoded latent of each sample's chain decision k + 1, found in the minibatch by id.
+
+    ``sample_id`` int32[M] (unique), ``next_id`` int32[M] (the id wanted by each sample), ``latent``
+    f32[M, L]. Returns ``(found bool[M], target f32[M, L])`` with the target under
+    ``stop_gradient`` (zeros where not found).
+    """
+    match = next_id[:, None] == sample_id[None, :]  # [M, M]: at most one True per row
+    return match.any(1), jax.lax.stop_gradient(match.astype(latent.dtype) @ latent)
+
+
+def cosine_distance(x, y, eps: float = 1e-6):
+    """``1 - cos(x, y)`` over the last axis (0 for parallel vectors, 2 for opposite ones)."""
+    norm = lambda v: v / jnp.sqrt(jnp.maximum((v ** 2).sum(-1, keepdims=True), eps ** 2))  # noqa: E731
+    return 1.0 - (norm(x) * norm(y)).sum(-1)
+
+
 def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
     """``loss_fn(params, agent, mb) -> (loss, info)`` for one agent (vmapped by the update).
 
@@ -449,7 +489,8 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
         l_kl = distill_kl(pi, logp_all, w)
         l_v = (err(value - tgt) * w).sum() / n
         latent = root.latent
-        l_r = l_vk = 0.0
+        l_r = l_vk = l_c = 0.0
+        n_c = n_c_all = 0.0
         for k in range(K):
             latent, r_pred = jax.vmap(nets.dynamics, in_axes=(None, 0, 0, 0))(params, latent, root.keys, u_act[k])
             _, v_pred = jax.vmap(nets.predict, in_axes=(None, 0, 0))(params, latent, root.keys)
@@ -457,6 +498,11 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
             wk_r = w if k == 0 else (w * u_ok[k - 1])
             l_r = l_r + (err(r_pred - u_rew[k]) * wk_r).sum() / n
             l_vk = l_vk + (err(v_pred - u_val[k]) * w * u_ok[k]).sum() / n
+            if cfg.consistency_coef:
+                found, target = consistency_targets(mb.sample_id, mb.unroll_next[k], root.latent)
+                wk_c = w * u_ok[k]
+                l_c = l_c + (cosine_distance(latent, target) * wk_c * found).sum() / n
+                n_c, n_c_all = n_c + (wk_c * found).sum(), n_c_all + wk_c.sum()
         l_value = (l_v + l_vk + l_r) / (1 + K)
         loss = l_ppo + mb.distill_scale * cfg.distill_coef * l_kl + cfg.value_coef * l_value - cfg.ent_coef * entropy
         ratio = jnp.exp(logp - logp_b)
@@ -464,6 +510,9 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
         info = {"loss": loss, "ppo": l_ppo, "kl_distill": l_kl, "value": l_v, "value_unroll": l_vk,
                 "reward_unroll": l_r, "entropy": entropy, "clip_frac": (clipped * w).sum() / n,
                 "approx_kl": ((logp_b - logp) * w).sum() / n}
+        if cfg.consistency_coef:
+            loss = loss + cfg.consistency_coef * l_c / K
+            info.update(loss=loss, consistency=l_c / K, consistency_coverage=n_c / jnp.maximum(n_c_all, 1.0))
         if cfg.red_probe_coef:
             l_probe, acc = red_probe_loss(jax.vmap(nets.host_head, in_axes=(None, 0))(params, root.keys),
                                           mb.red_label, host_nodes(obs, agent), w)
@@ -621,7 +670,10 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         last_value = critic(params, ts.observation)
         adv, tgt, opt_r, nxt = semi_mdp_gae(rew, traj.done, traj.decision, traj.value, last_value,
                                             cfg.gamma, cfg.gae_lambda)
-        u_act, u_rew, u_val, u_ok = unroll_targets(traj.action, opt_r, tgt, nxt, traj.decision, K)
+        chain = unroll_targets(traj.action, opt_r, tgt, nxt, traj.decision, K)
+        # sample ids t * E + e ([..., E, 5]): consistency targets are found in a minibatch by id
+        sid = lambda t: t * E + jnp.arange(E)[:, None]  # noqa: E731
+        t_now = jnp.broadcast_to(jnp.arange(T)[:, None, None], traj.decision.shape)
         dec = traj.decision
         # advantage normalisation per agent over its decisions in this rollout
         w = dec.astype(jnp.float32)
@@ -635,8 +687,9 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         batch = Batch(obs=traj.obs, action=pa(traj.action), decision=pa(dec), valid=pa(traj.valid),
                       logp=pa(traj.logp), pi=pa(traj.pi), advantage=pa(adv_n), target=pa(tgt),
                       red_label=pa(red_labels(traj.host_red)),
-                      unroll_action=pk(u_act), unroll_reward=pk(u_rew), unroll_value=pk(u_val),
-                      unroll_valid=pk(u_ok), distill_scale=ramp)
+                      sample_id=pa(sid(t_now)), unroll_action=pk(chain.action), unroll_reward=pk(chain.reward),
+                      unroll_value=pk(chain.value), unroll_valid=pk(chain.valid),
+                      unroll_next=pk(sid(chain.next_t)), distill_scale=ramp)
         stats = {"episodes": n_done, "score_sum": score_sum, "decisions": dec.sum(), "decision_frac": w.mean(),
                  "deferred_frac": traj.deferred.mean(),
                  "search_full_frac": search_full_frac(dec),

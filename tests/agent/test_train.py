@@ -11,8 +11,8 @@ import pytest
 
 from acdzero_jax.config import TRAIN_PRESETS
 from acdzero_jax.networks import NETWORK_PRESETS
-from acdzero_jax.train import (TrainConfig, distill_kl, learning_rate, make_train, map_batch, ppo_clip_loss,
-                               semi_mdp_gae, unroll_targets)
+from acdzero_jax.train import (TrainConfig, consistency_targets, cosine_distance, distill_kl, learning_rate,
+                               make_train, map_batch, ppo_clip_loss, semi_mdp_gae, unroll_targets)
 
 
 class TestLossPieces(chex.TestCase):
@@ -47,14 +47,31 @@ class TestLossPieces(chex.TestCase):
         (adv, tgt, g, nxt), dec = self._gae_case()
         action = jnp.broadcast_to(jnp.array([7, 0, 8, 9])[:, None, None], (4, 1, 5))
         unroll = self.variant(functools.partial(unroll_targets, k_steps=2))
-        acts, rews, vals, oks = unroll(action, g, tgt, nxt, dec)
-        chex.assert_shape((acts, rews, vals, oks), (2, 4, 1, 5))
-        chex.assert_type((acts, rews, oks), (jnp.int32, jnp.float32, bool))
+        chain = unroll(action, g, tgt, nxt, dec)
+        acts, rews, vals, oks = chain.action, chain.reward, chain.value, chain.valid
+        chex.assert_shape(tuple(chain), (2, 4, 1, 5))
+        chex.assert_type((acts, rews, oks, chain.next_t), (jnp.int32, jnp.float32, bool, jnp.int32))
+        np.testing.assert_array_equal(np.asarray(chain.next_t[:, 0, 0, 0]), [2, 3])
+        np.testing.assert_array_equal(np.asarray(chain.next_t[:, 2, 0, 0]), [3, 4])  # none: T
         np.testing.assert_array_equal(np.asarray(acts[:, 0, 0, 0]), [7, 8])  # t=0: decisions 0 -> 2 -> 3
         np.testing.assert_allclose(np.asarray(rews[:, 0, 0, 0]), [2.0, 3.0])
         np.testing.assert_allclose(np.asarray(vals[:, 0, 0, 0]), [float(tgt[2, 0, 0]), float(tgt[3, 0, 0])])
         np.testing.assert_array_equal(np.asarray(oks[:, 2, 0, 0]), [True, False])  # t=2: 3, then outside
         assert not bool(oks[:, 1, 0, 0].any())  # not a decision point
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_consistency_targets_and_cosine_distance_hand_computed(self):
+        latent = jnp.array([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]])
+        sample_id = jnp.array([10, 11, 12])
+        found, target = self.variant(consistency_targets)(sample_id, jnp.array([12, 99, 10]), latent)
+        np.testing.assert_array_equal(np.asarray(found), [True, False, True])
+        np.testing.assert_allclose(np.asarray(target), [[3.0, 3.0], [0.0, 0.0], [1.0, 0.0]])
+        d = self.variant(cosine_distance)(jnp.array([[2.0, 0.0], [1.0, 1.0], [1.0, 0.0]]),
+                                          jnp.array([[5.0, 0.0], [-1.0, -1.0], [0.0, 3.0]]))
+        np.testing.assert_allclose(np.asarray(d), [0.0, 2.0, 1.0], atol=1e-6)
+        # the target carries no gradient to the encoder's latent
+        g = jax.grad(lambda z: consistency_targets(sample_id, jnp.array([12, 99, 10]), z)[1].sum())(latent)
+        np.testing.assert_array_equal(np.asarray(g), 0.0)
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_ppo_and_distillation_losses_hand_computed(self):
@@ -276,3 +293,34 @@ def test_red_probe_coef_trains_the_host_head_and_leaves_the_default_networks_alo
         TrainConfig(algo="ppo_flat", red_probe_coef=1.0)
     with pytest.raises(ValueError, match="host_head"):
         NETWORK_PRESETS["smoke"].__class__(representation="mlp", host_head=True)
+
+
+def test_consistency_loss_finds_every_target_and_trains_the_model():
+    """``consistency_coef``: in whole-environment minibatches every chain decision inside the rollout
+    is a sample of the minibatch (coverage 1), each target is the same agent's next decision in the
+    same environment, and optimising lowers the consistency term."""
+    cfg = dataclasses.replace(SMOKE, consistency_coef=1.0)
+    init, _, train = make_train(cfg)
+    runner = jax.jit(init)(jax.random.key(4))
+    runner, batch, _ = jax.jit(train.collect)(runner)
+    T, E = SMOKE.rollout_steps, SMOKE.n_envs
+    ids = np.asarray(batch.sample_id)  # [5, T, E]
+    np.testing.assert_array_equal(ids[0], np.arange(T)[:, None] * E + np.arange(E)[None, :])
+    nxt, ok, dec = np.asarray(batch.unroll_next[:, 0]), np.asarray(batch.unroll_valid[:, 0]), np.asarray(batch.decision)
+    assert ok.any() and (nxt[ok] < T * E).all() and (nxt[~ok] >= T * E).all()
+    a, t, e = np.nonzero(ok)
+    assert (nxt[a, t, e] % E == e).all() and (nxt[a, t, e] // E > t).all()
+    assert dec[a, nxt[a, t, e] // E, e].all()  # the target is that agent's decision point
+    opt = jax.jit(train.optimise)
+    params, opt_state = runner.params, runner.opt_state
+    cons = []
+    for _ in range(6):
+        params, opt_state, m = opt(params, opt_state, batch, jax.random.key(0))
+        assert float(m["consistency_coverage"]) == 1.0
+        cons.append(float(m["consistency"]))
+    assert cons[-1] < cons[0], cons
+    assert "consistency" not in jax.jit(TRAIN.optimise)(runner.params, runner.opt_state, batch, jax.random.key(0))[2]
+    for bad in (dict(consistency_coef=-1.0), dict(consistency_coef=1.0, unroll_steps=0),
+                dict(consistency_coef=1.0, algo="gcn_ppo")):
+        with pytest.raises(ValueError, match="consistency_coef"):
+            TrainConfig(**bad)
