@@ -264,3 +264,23 @@ def test_search_advantage_pairs_the_search_and_the_actor(tmp_path, trained_basel
     assert row["steps"] == 4  # only the scored steps (the first 498) count to the end
     with pytest.raises(SystemExit):
         search_advantage.parse_args(["--checkpoint", str(run), "--seed", "12345", "--out", str(out)])
+
+
+def test_model_consistency_measures_the_latent_unroll(tmp_path, trained_baseline, capsys):
+    from experiments import model_consistency
+
+    run = trained_baseline("acdzero")
+    out = tmp_path / "mc.json"
+    assert model_consistency.main(["--checkpoint", str(run), "--rollouts", "1", "--out", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    rows = rep["unroll"]
+    assert [r["k"] for r in rows] == [1, 2] and rows[0]["decisions"] > 0 and "d_other_action" in rows[0]
+    for r in rows:
+        for name in ("d_model", "d_copy", "d_shuffled"):
+            assert 0.0 <= r[name] <= 2.0
+        assert r["reward_ev"] <= 1.0 and r["value_ev"] <= 1.0
+    assert rep["searching"] and rep["env_steps"] == 32
+    assert model_consistency.main(["--checkpoint", str(trained_baseline("ppo_flat")), "--out", str(out)]) == 2
+    assert "graph networks" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        model_consistency.parse_args(["--checkpoint", str(run), "--seed", "12345", "--out", str(out)])

@@ -117,7 +117,7 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
 # (``pytest -m slow``), like the few modules whose smallest run takes minutes.
 _LINKED = ("checkpoints", "runs", "reference", "levers")
 _SLOW_MODULES = {"experiments.bench_agent", "experiments.red_teams", "experiments.search_advantage",
-                 "experiments.red_probe"}
+                 "experiments.red_probe", "experiments.model_consistency"}
 
 
 def _opt(argv, flag, value):
@@ -166,6 +166,8 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(argv, "--root", "suite"), "--only", "acdzero-s0") + ["--smoke"]
     elif name == "search_advantage":
         argv = _opt(_opt(_opt(argv, "--episodes", 2), "--starts", 100), "--horizons", 2)
+    elif name == "model_consistency":
+        argv = _opt(argv, "--rollouts", 1)
     elif name == "red_probe":
         argv = _opt(_opt(_opt(argv, "--envs", 4), "--every", 200), "--steps", 5)
     elif name == "bench_env":
