@@ -158,3 +158,43 @@ def load_policy(run_dir: str | Path, template_params, expect: dict | None = None
         raise CheckpointError(f"{d}: policy does not match the configuration in config.json ({e})") from e
     _check_shapes(target, params, str(d))
     return params, info
+
+
+def load_policy_into(run_dir: str | Path, template_params, expect: dict | None = None, obs: dict | None = None):
+    """:func:`load_policy` for fine-tuning: the parameters of ``run_dir`` placed into the structure
+    of ``template_params`` (a new configuration's initialisation), where parameters that the saved
+    networks lack (e.g. a head that configuration adds) keep the template's values. Returns
+    ``(params, info, added)`` with ``added`` the paths taken from the template; a saved parameter
+    the template lacks, or a shape that differs, is a mismatch."""
+    d = Path(run_dir)
+    if not (d / "policy.msgpack").exists() or not (d / "policy.json").exists():
+        raise CheckpointError(f"{d} is not a policy checkpoint (expected policy.msgpack and policy.json)")
+    info = json.loads((d / "policy.json").read_text())
+    for k, v in (expect or {}).items():
+        if info.get(k) != v:
+            raise CheckpointError(f"{d}: policy {k} is {info.get(k)!r}, expected {v!r}")
+    _check_obs(d, info, obs)
+    target = jax.device_get(template_params)
+    added: list[str] = []
+
+    def merge(saved, want, path):
+        if not isinstance(want, dict):
+            return saved
+        if not isinstance(saved, dict):
+            raise CheckpointError(f"{d}: parameter {path or '/'} has another structure than this configuration's")
+        extra = sorted(set(saved) - set(want))
+        if extra:
+            raise CheckpointError(f"{d}: parameters {[f'{path}/{k}' for k in extra]} are not in this configuration")
+        out = {}
+        for k, v in want.items():
+            if k in saved:
+                out[k] = merge(saved[k], v, f"{path}/{k}")
+            else:
+                added.append(f"{path}/{k}")
+                out[k] = v
+        return out
+
+    raw = serialization.msgpack_restore((d / "policy.msgpack").read_bytes())
+    params = serialization.from_state_dict(target, merge(raw, serialization.to_state_dict(target), ""))
+    _check_shapes(target, params, str(d))
+    return params, info, added

@@ -18,9 +18,11 @@ touching ``search.py`` or ``train.py``:
 * ``dynamics(params, latent, keys, action) -> (next_latent f32[L], reward f32[])``: the action is
   projected to an embedding (verb embedding + projected target key), a GRU cell advances the
   latent state, the reward head ``R(s, a)`` predicts the (scaled) reward of the decision.
-* ``host_head(params, keys) -> f32[48]`` (optional, ``None`` if the networks have none): one logit
-  per host node of the target layout, read only by training's auxiliary red-presence loss
-  (``TrainConfig.red_probe_coef``); search and deployment never call it.
+* ``host_head(params, keys, latent) -> f32[48]`` (optional, ``None`` if the networks have none):
+  one logit per host node of the target layout, read only by training's auxiliary red-presence
+  loss (``TrainConfig.red_probe_coef``; on the unrolled latents too with ``red_probe_unroll``);
+  search and deployment never call it. The default head reads ``latent`` only with
+  ``NetworkConfig.host_head_latent``.
 
 The actor ``pi_theta`` used by PPO and at deployment is ``predict(represent(obs))`` -- the root
 prior -- and the critic is its value: actor, critic and search share ``h`` (one representation
@@ -76,8 +78,14 @@ class NetworkConfig:
     # trained only by the auxiliary red-presence loss (``TrainConfig.red_probe_coef``, which turns
     # it on); target-layout representations ("gnn", "gcn") only
     host_head: bool = False
+    # the host head also reads the latent state: logit_i = w . key_i + b + <U latent, key_i> / sqrt(K),
+    # so the latent unroll can be trained to predict which hosts hold red after the actions taken
+    # (``TrainConfig.red_probe_unroll``, which turns it on)
+    host_head_latent: bool = False
 
     def __post_init__(self):
+        if self.host_head_latent and not self.host_head:
+            raise ValueError("NetworkConfig.host_head_latent needs host_head")
         if self.host_head and self.representation == "mlp":
             raise ValueError("NetworkConfig.host_head needs one key per host (representation 'gnn' or 'gcn'); "
                              "the flat MLP has one key per action")
@@ -114,7 +122,7 @@ class AgentNetworks:
     # and returns the same Root as for their full graphs; search and training then pass those
     # (``agent.map_agents``). False for a fork's network unless it declares so.
     compact_graphs: bool = False
-    host_head: Callable[[Params, jax.Array], jax.Array] | None = None
+    host_head: Callable[[Params, jax.Array, jax.Array], jax.Array] | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -432,20 +440,26 @@ class ACDZeroNet(nn.Module):
         self.prediction = Prediction(self.cfg)
         if self.cfg.host_head:
             self.host_logit = nn.Dense(1)
+        if self.cfg.host_head_latent:
+            self.host_query = nn.Dense(self.cfg.key)
 
     def __call__(self, obs):  # used for init: touches every submodule
         root = self.representation(obs)
         logits, value = self.prediction(root.latent, root.keys)
         nxt, reward = self.dynamics_net(root.latent, root.keys, jnp.int32(0))
         if self.cfg.host_head:
-            self.host_heads(root.keys)
+            self.host_heads(root.keys, root.latent)
         return logits, value, nxt, reward
 
-    def host_heads(self, keys):
+    def host_heads(self, keys, latent):
         _check_key_rows(keys)
         if keys.shape[0] != N_TARGETS:
             raise ValueError("the host head reads target-layout keys (one per host node)")
-        return self.host_logit(keys[:G.N_HOST])[:, 0]
+        hosts = keys[:G.N_HOST]
+        logits = self.host_logit(hosts)[:, 0]
+        if self.cfg.host_head_latent:
+            logits = logits + hosts @ self.host_query(latent) / jnp.sqrt(hosts.shape[-1])
+        return logits
 
     def represent(self, obs):
         return self.representation(obs)
@@ -495,7 +509,8 @@ def make_networks(cfg: NetworkConfig) -> AgentNetworks:
         dynamics=lambda p, latent, keys, a: net.apply(p, latent, keys, a, method=ACDZeroNet.dynamics),
         config=cfg,
         compact_graphs=kind == "graph" and cfg.compact_graphs,
-        host_head=(lambda p, keys: net.apply(p, keys, method=ACDZeroNet.host_heads)) if cfg.host_head else None,
+        host_head=(lambda p, keys, latent: net.apply(p, keys, latent, method=ACDZeroNet.host_heads))
+        if cfg.host_head else None,
     )
 
 

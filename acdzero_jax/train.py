@@ -104,6 +104,13 @@ class TrainConfig:
     # same keys, so the representation is pushed to carry what the alerts say about compromise.
     # The deployed policy still sees only blue's view; the head is never used to act. 0 = off.
     red_probe_coef: float = 0.0
+    # ... and on the unrolled latents: with this on, the host head also reads the latent
+    # (``NetworkConfig.host_head_latent``) and, after each of the K unroll steps, is trained on the
+    # red labels of the chain's next decision (found in the minibatch as the consistency targets
+    # are), so the learned model must predict which hosts hold red after the actions taken
+    # (a Restore or Remove that clears a host is then visible to the search's value). Weighted as
+    # the root term, averaged over the K steps. Training only, like the root term.
+    red_probe_unroll: bool = False
     # Self-supervised consistency of the learned model (EfficientZero, Ye et al. 2021, without its
     # projection heads, so the ``AgentNetworks`` contract is unchanged): along the latent unroll,
     # the dynamics' latent after chain decision k's action is pulled towards the encoding ``h`` of
@@ -170,6 +177,10 @@ class TrainConfig:
         if self.red_probe_coef and self.algo not in ("acdzero", "gcn_ppo"):
             raise ValueError(f"red_probe_coef needs a graph learner with per-host keys (acdzero, gcn_ppo), "
                              f"got algo {self.algo!r}")
+        if self.red_probe_unroll and (not self.red_probe_coef or self.algo != "acdzero" or self.unroll_steps < 1):
+            raise ValueError("red_probe_unroll trains the latent unroll with the red-presence loss: it needs "
+                             f"red_probe_coef > 0, algo 'acdzero' and unroll_steps >= 1 (got {self.red_probe_coef}, "
+                             f"{self.algo!r}, {self.unroll_steps})")
         if self.consistency_coef < 0.0:
             raise ValueError(f"TrainConfig.consistency_coef must be >= 0, got {self.consistency_coef}")
         if self.consistency_coef and (self.algo != "acdzero" or self.unroll_steps < 1):
@@ -204,6 +215,8 @@ class TrainConfig:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, representation=rep))
         if cfg.red_probe_coef and not cfg.net.host_head:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, host_head=True))
+        if cfg.red_probe_unroll and not cfg.net.host_head_latent:
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, host_head_latent=True))
         if cfg.ablate == "no_distill" or not cfg.uses_search:
             cfg = dataclasses.replace(cfg, distill_coef=0.0)
         if cfg.ablate == "no_dirichlet":
@@ -438,15 +451,18 @@ def red_probe_loss(logits, label, exists, w):
     return (bce * m).sum() / denom, (((logits > 0) == label) * m).sum() / denom
 
 
-def consistency_targets(sample_id, next_id, latent):
-    """The encoded latent of each sample's chain decision k + 1, found in the minibatch by id.
+def lookup_samples(sample_id, next_id, x):
+    """The rows of ``x`` at each sample's chain decision k + 1, found in the minibatch by id.
 
-    ``sample_id`` int32[M] (unique), ``next_id`` int32[M] (the id wanted by each sample), ``latent``
-    f32[M, L]. Returns ``(found bool[M], target f32[M, L])`` with the target under
-    ``stop_gradient`` (zeros where not found).
+    ``sample_id`` int32[M] (unique), ``next_id`` int32[M] (the id wanted by each sample), ``x``
+    [M, ...] (float or bool). Returns ``(found bool[M], rows [M, ...])``: float rows under
+    ``stop_gradient`` (targets), zeros / False where not found.
     """
     match = next_id[:, None] == sample_id[None, :]  # [M, M]: at most one True per row
-    return match.any(1), jax.lax.stop_gradient(match.astype(latent.dtype) @ latent)
+    flat = x.reshape(x.shape[0], -1)
+    rows = (match.astype(jnp.float32) @ flat.astype(jnp.float32)).reshape(x.shape)
+    rows = rows > 0.5 if x.dtype == jnp.bool_ else jax.lax.stop_gradient(rows.astype(x.dtype))
+    return match.any(1), rows
 
 
 def cosine_distance(x, y, eps: float = 1e-6):
@@ -489,8 +505,9 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
         l_kl = distill_kl(pi, logp_all, w)
         l_v = (err(value - tgt) * w).sum() / n
         latent = root.latent
-        l_r = l_vk = l_c = 0.0
+        l_r = l_vk = l_c = l_pu = 0.0
         n_c = n_c_all = 0.0
+        head = jax.vmap(nets.host_head, in_axes=(None, 0, 0)) if cfg.red_probe_coef else None
         for k in range(K):
             latent, r_pred = jax.vmap(nets.dynamics, in_axes=(None, 0, 0, 0))(params, latent, root.keys, u_act[k])
             _, v_pred = jax.vmap(nets.predict, in_axes=(None, 0, 0))(params, latent, root.keys)
@@ -499,10 +516,15 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
             l_r = l_r + (err(r_pred - u_rew[k]) * wk_r).sum() / n
             l_vk = l_vk + (err(v_pred - u_val[k]) * w * u_ok[k]).sum() / n
             if cfg.consistency_coef:
-                found, target = consistency_targets(mb.sample_id, mb.unroll_next[k], root.latent)
+                found, target = lookup_samples(mb.sample_id, mb.unroll_next[k], root.latent)
                 wk_c = w * u_ok[k]
                 l_c = l_c + (cosine_distance(latent, target) * wk_c * found).sum() / n
                 n_c, n_c_all = n_c + (wk_c * found).sum(), n_c_all + wk_c.sum()
+            if cfg.red_probe_unroll:  # the red labels and host nodes of chain decision k + 1
+                found, label = lookup_samples(mb.sample_id, mb.unroll_next[k], mb.red_label)
+                _, exists = lookup_samples(mb.sample_id, mb.unroll_next[k], host_nodes(obs, agent))
+                l_k, _ = red_probe_loss(head(params, root.keys, latent), label, exists, w * u_ok[k] * found)
+                l_pu = l_pu + l_k / K
         l_value = (l_v + l_vk + l_r) / (1 + K)
         loss = l_ppo + mb.distill_scale * cfg.distill_coef * l_kl + cfg.value_coef * l_value - cfg.ent_coef * entropy
         ratio = jnp.exp(logp - logp_b)
@@ -514,10 +536,11 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
             loss = loss + cfg.consistency_coef * l_c / K
             info.update(loss=loss, consistency=l_c / K, consistency_coverage=n_c / jnp.maximum(n_c_all, 1.0))
         if cfg.red_probe_coef:
-            l_probe, acc = red_probe_loss(jax.vmap(nets.host_head, in_axes=(None, 0))(params, root.keys),
-                                          mb.red_label, host_nodes(obs, agent), w)
-            loss = loss + cfg.red_probe_coef * l_probe
+            l_probe, acc = red_probe_loss(head(params, root.keys, root.latent), mb.red_label, host_nodes(obs, agent), w)
+            loss = loss + cfg.red_probe_coef * (l_probe + l_pu)
             info.update(loss=loss, red_probe=l_probe, red_probe_acc=acc)
+            if cfg.red_probe_unroll:
+                info["red_probe_unroll"] = l_pu
         return loss, info
 
     return loss_fn

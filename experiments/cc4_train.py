@@ -9,7 +9,9 @@ Writes into ``--out``: ``config.json``, ``metrics.jsonl`` (one line per update),
 (``checkpoint/``, every ``--checkpoint-every`` updates and at the end), ``policy.msgpack`` for
 ``experiments.cc4_eval`` and ``learning_curve.png``. ``--resume`` restores the full training state
 (parameters, optimiser, environments, PRNG key) and continues with results identical to an
-uninterrupted run. ``--snapshot-every N`` also keeps the policy every N updates in
+uninterrupted run. ``--init-from RUN`` starts a new run (its own configuration, seed and
+optimiser) from another run's parameters, for fine-tuning; a head that the new configuration adds
+starts from its initialisation. ``--snapshot-every N`` also keeps the policy every N updates in
 ``snapshots/uNNNNNN/`` (each a run folder that ``cc4_eval --checkpoint`` and
 ``experiments.time_to_score`` read; ``policy.json`` records its env-steps and training seconds).
 
@@ -41,6 +43,10 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--init-from", default=None, metavar="RUN",
+                   help="fine-tune: start from the parameters of RUN (a run folder or snapshot of the same algo); "
+                        "parameters its networks lack start from this run's initialisation; optimiser, "
+                        "environments and PRNG start fresh from --seed")
     p.add_argument("--total-steps", type=int, default=None, help="total env-steps (overrides the preset)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set lr=1e-3 --set net.hidden=64 (repeatable)")
@@ -117,6 +123,9 @@ def prepare_run(args, out: Path):
     from acdzero_jax.config import from_dict, to_dict
 
     cfg_path = out / "config.json"
+    if args.resume and args.init_from:
+        raise ValueError("--init-from starts a new run and --resume continues one (a resumed run keeps its "
+                         "parameters from its checkpoint); give one of them")
     if args.resume:
         if not cfg_path.exists():
             raise ValueError(f"--resume: {cfg_path} not found (nothing to resume)")
@@ -131,11 +140,16 @@ def prepare_run(args, out: Path):
         return cfg, saved
     if (out / "checkpoint").exists():
         raise ValueError(f"{out} already holds a run; use --resume to continue it or another --out")
+    if args.init_from and not (Path(args.init_from) / "policy.msgpack").exists():
+        raise ValueError(f"--init-from {args.init_from}: not a run folder or snapshot (no policy.msgpack)")
     cfg = build_config(args)
+    if args.init_from and cfg.algo == "dqn_flat":
+        raise ValueError("--init-from fine-tunes the policy-gradient learners (acdzero, gcn_ppo, ppo_flat), not dqn_flat")
     if cfg.algo != "dqn_flat":
         cfg = cfg.resolved()
     meta = {"preset": args.preset, "seed": args.seed, "train": to_dict(cfg),
             "saving": resolve_saving(args, None, has_snapshots=False),
+            **({"init_from": str(args.init_from)} if args.init_from else {}),
             "command": "python -m experiments.cc4_train " + " ".join(sys.argv[1:])}
     out.mkdir(parents=True, exist_ok=True)
     cfg_path.write_text(json.dumps(meta, indent=1))
@@ -229,6 +243,15 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
         runner = place(restored, shardings)
         start, episodes_total = int(meta["update"]), int(meta["episodes_total"])
         print(f"resumed {out} at update {start} ({meta['env_steps']} env-steps)")
+    elif meta_cfg.get("init_from"):
+        src = meta_cfg["init_from"]
+        try:
+            params, _, added = ckpt.load_policy_into(src, gather(runner).params, expect={"algo": cfg.algo}, obs=run_obs)
+        except ckpt.CheckpointError as e:
+            print(f"error: --init-from: {e}", file=sys.stderr)
+            return 2
+        runner = place(gather(runner).replace(params=params), shardings)
+        print(f"initialised from {src}" + (f" (new parameters: {', '.join(added)})" if added else ""))
     n_updates = cfg.n_updates
     what = (f"Q-network h{cfg.dqn.hidden}" if cfg.algo == "dqn_flat" else
             f"{'search ' + cfg.search.policy if cfg.uses_search else 'no search'}, net {cfg.net.representation} "

@@ -18,7 +18,9 @@ unrelated), against three baselines:
 
 It also reports the explained variance of the reward head (the decisions' option rewards) and of the
 value head on the unrolled latents (the lambda-returns at chain decision k + 1), and of the critic
-at the root, over the same decisions. The evaluation seed 12345 is refused. Results JSON, one row
+at the root, over the same decisions; and, for networks with a host head (the red-presence loss),
+how well it predicts which hosts hold red at chain decision k + 1 (the simulator's true state, a
+training label) from the unrolled latent, from the current one, and at the root itself. The evaluation seed 12345 is refused. Results JSON, one row
 per unroll step.
 """
 from __future__ import annotations
@@ -56,7 +58,7 @@ def model_diagnostics(nets, cfg, params, agent, mb, key):
     import jax.numpy as jnp
 
     from acdzero_jax.envs.cc4 import obs_graph as G
-    from acdzero_jax.train import consistency_targets, cosine_distance
+    from acdzero_jax.train import cosine_distance, host_nodes, lookup_samples, red_probe_loss
 
     views = jax.vmap(lambda o: G.agent_graph(o, agent))(mb.obs)
     root = jax.vmap(nets.represent, in_axes=(None, 0))(params, views)
@@ -72,12 +74,13 @@ def model_diagnostics(nets, cfg, params, agent, mb, key):
     out = {k: [] for k in ("d_model", "d_copy", "d_shuffled", "w_latent", "r_pred", "r_target", "w_reward",
                            "v_pred", "v_target", "w_value")}
     latent, here = root.latent, root.latent
+    head = jax.vmap(nets.host_head, in_axes=(None, 0, 0)) if nets.host_head is not None else None
     for k in range(cfg.unroll_steps):
         if k == 0:
             lat_other, _ = dyn(params, root.latent, root.keys, other)
         latent, r_pred = dyn(params, latent, root.keys, mb.unroll_action[k])
         _, v_pred = pred(params, latent, root.keys)
-        found, target = consistency_targets(mb.sample_id, mb.unroll_next[k], root.latent)
+        found, target = lookup_samples(mb.sample_id, mb.unroll_next[k], root.latent)
         wk = w * mb.unroll_valid[k] * found
         out["d_model"].append(cosine_distance(latent, target))
         out["d_copy"].append(cosine_distance(here, target))
@@ -85,6 +88,12 @@ def model_diagnostics(nets, cfg, params, agent, mb, key):
         out["w_latent"].append(wk)
         if k == 0:
             out["d_other_action"] = cosine_distance(lat_other, target)
+        if nets.host_head is not None:  # red presence at chain decision k + 1: from the unroll / from now
+            _, label = lookup_samples(mb.sample_id, mb.unroll_next[k], mb.red_label)
+            _, exists = lookup_samples(mb.sample_id, mb.unroll_next[k], host_nodes(mb.obs, agent))
+            for name, lat in (("red_model", latent), ("red_copy", root.latent)):
+                loss, acc = red_probe_loss(head(params, root.keys, lat), label, exists, wk)
+                out.setdefault(name, []).append(jnp.stack([loss, acc]))
         out["r_pred"].append(r_pred)
         out["r_target"].append(mb.unroll_reward[k])
         out["w_reward"].append(w if k == 0 else w * mb.unroll_valid[k - 1])
@@ -94,6 +103,9 @@ def model_diagnostics(nets, cfg, params, agent, mb, key):
         here = target
     res = {k: jnp.stack(v) for k, v in out.items() if isinstance(v, list)}
     res.update(d_other_action=out["d_other_action"], v_root=v_root, v_root_target=mb.target, w_root=w)
+    if head is not None:  # the red probe at the root itself, over the decisions
+        res["red_observed"] = jnp.stack(red_probe_loss(head(params, root.keys, root.latent), mb.red_label,
+                                                       host_nodes(mb.obs, agent), w))
     return res
 
 
@@ -122,8 +134,14 @@ def summarise(d: dict) -> dict:
                "value_ev": explained(sl("v_pred"), sl("v_target"), wv)}
         if k == 0:
             row["d_other_action"] = weighted_mean(d["d_other_action"], wl)
+        if "red_model" in d:  # per rollout and agent: (log-loss, accuracy), averaged
+            for name in ("red_model", "red_copy"):
+                row[f"{name}_logloss"], row[f"{name}_acc"] = (float(x) for x in d[name][:, :, k].mean((0, 1)))
         rows.append(row)
-    return {"unroll": rows, "root_value_ev": explained(d["v_root"], d["v_root_target"], d["w_root"])}
+    out = {"unroll": rows, "root_value_ev": explained(d["v_root"], d["v_root_target"], d["w_root"])}
+    if "red_observed" in d:
+        out["red_observed_logloss"], out["red_observed_acc"] = (float(x) for x in d["red_observed"].mean((0, 1)))
+    return out
 
 
 def main(argv=None):
@@ -172,7 +190,8 @@ def main(argv=None):
         runner, batch, _ = collect(runner)
         parts.append(jax.device_get(diag(params, batch, jax.random.fold_in(k_diag, r))))
         print(f"rollout {r + 1}/{args.rollouts}  {time.time() - t0:6.1f}s", flush=True)
-    d = {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0]}
+    d = {k: (np.stack if k.startswith("red_") else np.concatenate)([p[k] for p in parts], axis=0 if k.startswith("red_") else -1)
+         for k in parts[0]}
     report = {"checkpoint": args.checkpoint, "seed": args.seed, "rollouts": args.rollouts,
               "env_steps": args.rollouts * n, "searching": bool(cfg.uses_search and cfg.act_with == "search"),
               **summarise(d), "wall_seconds": time.time() - t0,
@@ -185,6 +204,11 @@ def main(argv=None):
         print(f"k={row['k']}: cosine distance model {row['d_model']:.3f}  copy {row['d_copy']:.3f}  "
               f"shuffled {row['d_shuffled']:.3f}{other} | reward EV {row['reward_ev']:.3f} "
               f"(std {row['reward_target_std']:.3f})  value EV {row['value_ev']:.3f}  (n = {row['decisions']})")
+        if "red_model_logloss" in row:
+            print(f"     red presence at k: log-loss model {row['red_model_logloss']:.3f} (acc {row['red_model_acc']:.3f})  "
+                  f"from now {row['red_copy_logloss']:.3f} ({row['red_copy_acc']:.3f})")
+    if "red_observed_logloss" in report:
+        print(f"red presence at the root: log-loss {report['red_observed_logloss']:.3f} (acc {report['red_observed_acc']:.3f})")
     print(f"wrote {args.out}")
     return 0
 

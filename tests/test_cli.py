@@ -284,3 +284,31 @@ def test_model_consistency_measures_the_latent_unroll(tmp_path, trained_baseline
     assert "graph networks" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         model_consistency.parse_args(["--checkpoint", str(run), "--seed", "12345", "--out", str(out)])
+
+
+def test_init_from_fine_tunes_from_another_runs_parameters(tmp_path, trained_baseline, capsys):
+    """``--init-from``: the new run starts from the source's parameters (a head it adds from its own
+    initialisation); the wrong algo, a missing source and --resume together are clear errors."""
+    import jax
+    import numpy as np
+
+    from acdzero_jax import checkpoint as ckpt
+
+    src = trained_baseline("acdzero")
+    out = tmp_path / "ft"
+    assert _train(out, "--init-from", str(src), "--total-steps", "32", "--set", "red_probe_coef=1.0",
+                  "--set", "red_probe_unroll=true", "--set", "lr=1e-12") == 0
+    assert "new parameters" in capsys.readouterr().out
+    assert json.loads((out / "config.json").read_text())["init_from"] == str(src)
+    a = ckpt.serialization.msgpack_restore((src / "policy.msgpack").read_bytes())
+    b = ckpt.serialization.msgpack_restore((out / "policy.msgpack").read_bytes())
+    # lr ~ 0: every parameter of the source is where it was
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, atol=1e-6), a["params"]["representation"],
+                 b["params"]["representation"])
+    assert "host_query" in b["params"] and "host_query" not in a["params"]
+    assert _train(tmp_path / "bad", "--init-from", str(trained_baseline("ppo_flat")), "--total-steps", "32") == 2
+    assert "algo" in capsys.readouterr().err
+    assert _train(tmp_path / "bad2", "--init-from", str(tmp_path / "nothing"), "--total-steps", "32") == 2
+    assert "no policy.msgpack" in capsys.readouterr().err
+    assert _train(out, "--init-from", str(src), "--resume") == 2
+    assert "--init-from starts a new run" in capsys.readouterr().err

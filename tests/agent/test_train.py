@@ -11,7 +11,7 @@ import pytest
 
 from acdzero_jax.config import TRAIN_PRESETS
 from acdzero_jax.networks import NETWORK_PRESETS
-from acdzero_jax.train import (TrainConfig, consistency_targets, cosine_distance, distill_kl, learning_rate,
+from acdzero_jax.train import (TrainConfig, cosine_distance, distill_kl, learning_rate, lookup_samples,
                                make_train, map_batch, ppo_clip_loss, semi_mdp_gae, unroll_targets)
 
 
@@ -60,17 +60,22 @@ class TestLossPieces(chex.TestCase):
         assert not bool(oks[:, 1, 0, 0].any())  # not a decision point
 
     @chex.variants(with_jit=True, without_jit=True)
-    def test_consistency_targets_and_cosine_distance_hand_computed(self):
+    def test_lookup_samples_and_cosine_distance_hand_computed(self):
         latent = jnp.array([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]])
         sample_id = jnp.array([10, 11, 12])
-        found, target = self.variant(consistency_targets)(sample_id, jnp.array([12, 99, 10]), latent)
+        lookup = self.variant(lookup_samples)
+        found, target = lookup(sample_id, jnp.array([12, 99, 10]), latent)
         np.testing.assert_array_equal(np.asarray(found), [True, False, True])
         np.testing.assert_allclose(np.asarray(target), [[3.0, 3.0], [0.0, 0.0], [1.0, 0.0]])
+        labels = jnp.array([[True, False], [False, False], [True, True]])  # bool rows stay bool
+        _, rows = lookup(sample_id, jnp.array([12, 99, 10]), labels)
+        chex.assert_type(rows, bool)
+        np.testing.assert_array_equal(np.asarray(rows), [[True, True], [False, False], [True, False]])
         d = self.variant(cosine_distance)(jnp.array([[2.0, 0.0], [1.0, 1.0], [1.0, 0.0]]),
                                           jnp.array([[5.0, 0.0], [-1.0, -1.0], [0.0, 3.0]]))
         np.testing.assert_allclose(np.asarray(d), [0.0, 2.0, 1.0], atol=1e-6)
         # the target carries no gradient to the encoder's latent
-        g = jax.grad(lambda z: consistency_targets(sample_id, jnp.array([12, 99, 10]), z)[1].sum())(latent)
+        g = jax.grad(lambda z: lookup_samples(sample_id, jnp.array([12, 99, 10]), z)[1].sum())(latent)
         np.testing.assert_array_equal(np.asarray(g), 0.0)
 
     @chex.variants(with_jit=True, without_jit=True)
@@ -274,6 +279,16 @@ def test_red_probe_loss_hand_computed_and_labels_follow_the_agent_slots():
     assert lab.shape == (5, G.N_HOST) and lab.sum() == 1 and lab[2, 3]
 
 
+def _metric_over_steps(train, runner, batch, name, n=6):
+    """``name``'s value over ``n`` optimisation passes on one fixed batch (the same minibatch split)."""
+    opt = jax.jit(train.optimise)
+    params, opt_state, out = runner.params, runner.opt_state, []
+    for _ in range(n):
+        params, opt_state, m = opt(params, opt_state, batch, jax.random.key(0))
+        out.append(float(m[name]))
+    return out, m
+
+
 def test_red_probe_coef_trains_the_host_head_and_leaves_the_default_networks_alone():
     assert not SMOKE.resolved().net.host_head
     cfg = dataclasses.replace(SMOKE, red_probe_coef=1.0)
@@ -282,12 +297,7 @@ def test_red_probe_coef_trains_the_host_head_and_leaves_the_default_networks_alo
     runner = jax.jit(init)(jax.random.key(2))
     runner, batch, _ = jax.jit(train.collect)(runner)
     assert batch.red_label.shape == (5, SMOKE.rollout_steps, SMOKE.n_envs, 48)
-    opt = jax.jit(train.optimise)
-    params, opt_state = runner.params, runner.opt_state
-    probe = []
-    for _ in range(6):
-        params, opt_state, m = opt(params, opt_state, batch, jax.random.key(0))
-        probe.append(float(m["red_probe"]))
+    probe, _ = _metric_over_steps(train, runner, batch, "red_probe")
     assert probe[-1] < probe[0], probe
     with pytest.raises(ValueError, match="red_probe_coef"):
         TrainConfig(algo="ppo_flat", red_probe_coef=1.0)
@@ -311,16 +321,40 @@ def test_consistency_loss_finds_every_target_and_trains_the_model():
     a, t, e = np.nonzero(ok)
     assert (nxt[a, t, e] % E == e).all() and (nxt[a, t, e] // E > t).all()
     assert dec[a, nxt[a, t, e] // E, e].all()  # the target is that agent's decision point
-    opt = jax.jit(train.optimise)
-    params, opt_state = runner.params, runner.opt_state
-    cons = []
-    for _ in range(6):
-        params, opt_state, m = opt(params, opt_state, batch, jax.random.key(0))
-        assert float(m["consistency_coverage"]) == 1.0
-        cons.append(float(m["consistency"]))
+    cons, m = _metric_over_steps(train, runner, batch, "consistency")
+    assert float(m["consistency_coverage"]) == 1.0
     assert cons[-1] < cons[0], cons
     assert "consistency" not in jax.jit(TRAIN.optimise)(runner.params, runner.opt_state, batch, jax.random.key(0))[2]
     for bad in (dict(consistency_coef=-1.0), dict(consistency_coef=1.0, unroll_steps=0),
                 dict(consistency_coef=1.0, algo="gcn_ppo")):
         with pytest.raises(ValueError, match="consistency_coef"):
             TrainConfig(**bad)
+
+
+def test_red_probe_unroll_trains_the_latent_host_head_along_the_unroll():
+    """``red_probe_unroll``: the host head reads the latent (new parameters, the keys-only head's
+    params unchanged in shape), the unrolled latents learn the next decisions' red labels, and the
+    option needs the root term and an unroll."""
+    cfg = dataclasses.replace(SMOKE, red_probe_coef=1.0, red_probe_unroll=True)
+    net = cfg.resolved().net
+    assert net.host_head and net.host_head_latent
+    init, _, train = make_train(cfg)
+    runner = jax.jit(init)(jax.random.key(2))
+    keys_only = jax.jit(make_train(dataclasses.replace(SMOKE, red_probe_coef=1.0))[0])(jax.random.key(2))
+    extra = set(jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(runner.params)[0]) - \
+        set(jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(keys_only.params)[0])
+    assert extra and all("host_query" in p for p in extra)
+    # the head's output depends on the latent
+    p0 = jax.tree.map(lambda x: x[0], runner.params)
+    from acdzero_jax.networks import N_TARGETS
+    keys = jnp.ones((N_TARGETS, net.key))
+    h = train.networks.host_head
+    assert not np.allclose(h(p0, keys, jnp.zeros(net.latent)), h(p0, keys, jnp.ones(net.latent)))
+    runner, batch, _ = jax.jit(train.collect)(runner)
+    unroll, _ = _metric_over_steps(train, runner, batch, "red_probe_unroll")
+    assert unroll[-1] < unroll[0] and np.isfinite(unroll).all(), unroll
+    for bad in (dict(red_probe_unroll=True), dict(red_probe_coef=1.0, red_probe_unroll=True, unroll_steps=0)):
+        with pytest.raises(ValueError, match="red_probe_unroll"):
+            TrainConfig(**bad)
+    with pytest.raises(ValueError, match="host_head_latent"):
+        NETWORK_PRESETS["smoke"].__class__(host_head_latent=True)
