@@ -119,6 +119,10 @@ class TrainConfig:
     # (with whole-environment minibatches every chain decision inside the rollout is one; with
     # ``update_overflow="drop"`` some are left out: metric ``consistency_coverage``). 0 = off.
     consistency_coef: float = 0.0
+    # Value targets: "critic" (lambda-returns bootstrapped on the critic's values, the default) or
+    # "search" (bootstrapped on the search's root values at the decisions, as MuZero's n-step
+    # targets are; the advantages stay the critic's). Runs that search only.
+    value_target: str = "critic"
     value_loss: str = "huber"  # huber (delta 1, in scaled units) | mse
     act_with: str = "search"  # search (the paper) | actor: the search only provides distillation targets
     warmup: float = 0.0  # fraction of updates before acting with the search; distill_coef ramps up over it
@@ -190,6 +194,11 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.red_shaping must be >= 0, got {self.red_shaping}")
         if not 0.0 <= self.team_credit <= 1.0:
             raise ValueError(f"TrainConfig.team_credit must be in [0, 1], got {self.team_credit}")
+        if self.value_target not in ("critic", "search"):
+            raise ValueError(f"TrainConfig.value_target must be 'critic' or 'search', got {self.value_target!r}")
+        if self.value_target == "search" and not self.uses_search:
+            raise ValueError("value_target 'search' bootstraps on the search's root values: it needs a run that "
+                             f"searches (algo 'acdzero' without no_mcts; got {self.algo!r} {self.ablate!r})")
         if self.lr_schedule not in ("constant", "linear"):
             raise ValueError(f"TrainConfig.lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
         if self.value_loss not in ("huber", "mse"):
@@ -693,6 +702,10 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         last_value = critic(params, ts.observation)
         adv, tgt, opt_r, nxt = semi_mdp_gae(rew, traj.done, traj.decision, traj.value, last_value,
                                             cfg.gamma, cfg.gae_lambda)
+        if cfg.value_target == "search":  # lambda-returns on the root values (last one: the critic's)
+            adv_s, _, _, _ = semi_mdp_gae(rew, traj.done, traj.decision, traj.root_value, last_value,
+                                          cfg.gamma, cfg.gae_lambda)
+            tgt = adv_s + traj.root_value
         chain = unroll_targets(traj.action, opt_r, tgt, nxt, traj.decision, K)
         # sample ids t * E + e ([..., E, 5]): consistency targets are found in a minibatch by id
         sid = lambda t: t * E + jnp.arange(E)[:, None]  # noqa: E731

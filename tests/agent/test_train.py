@@ -358,3 +358,21 @@ def test_red_probe_unroll_trains_the_latent_host_head_along_the_unroll():
             TrainConfig(**bad)
     with pytest.raises(ValueError, match="host_head_latent"):
         NETWORK_PRESETS["smoke"].__class__(host_head_latent=True)
+
+
+def test_value_target_search_changes_only_the_value_targets():
+    """``value_target="search"``: the same rollout (acting does not read it) gives the same
+    advantages and other lambda-returns as targets, bootstrapped on the search's root values."""
+    runner = jax.jit(INIT)(jax.random.key(8))
+    _, base, _ = jax.jit(TRAIN.collect)(runner)
+    _, _, search = make_train(dataclasses.replace(SMOKE, value_target="search"))
+    _, batch, _ = jax.jit(search.collect)(runner)
+    dec = np.asarray(base.decision)
+    np.testing.assert_array_equal(np.asarray(batch.action), np.asarray(base.action))
+    np.testing.assert_allclose(np.asarray(batch.advantage), np.asarray(base.advantage), rtol=1e-6)
+    t0, t1 = np.asarray(base.target)[dec], np.asarray(batch.target)[dec]
+    assert np.isfinite(t1).all() and not np.allclose(t0, t1)
+    with pytest.raises(ValueError, match="value_target"):
+        TrainConfig(ablate="no_mcts", value_target="search")
+    with pytest.raises(ValueError, match="value_target"):
+        TrainConfig(value_target="mcts")
