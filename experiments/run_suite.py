@@ -46,9 +46,8 @@ JOBS = {
     **{f"gcn_ppo-s{s}": _baseline("gcn_ppo", s) for s in (1, 2)},
     "acdzero-no_mcts-s0": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", "0"], False),
     "acdzero-no_distill-s0": (["--preset", "cpu", "--ablate", "no_distill", "--seed", "0"], True),
-    "acdzero-s1": (["--preset", "cpu", "--seed", "1"], True),
-    # plan results/levers/PLAN_2026-12-18b.md: 3 seeds each of ACDZero and its no_mcts ablation
-    "acdzero-s2": (["--preset", "cpu", "--seed", "2"], True),
+    # seed 2 and no_mcts seeds 1, 2: plan results/levers/PLAN_2026-12-18b.md (3 seeds of each)
+    **{f"acdzero-s{s}": (["--preset", "cpu", "--seed", str(s)], True) for s in (1, 2)},
     **{f"acdzero-no_mcts-s{s}": (["--preset", "cpu", "--ablate", "no_mcts", "--seed", str(s)], False) for s in (1, 2)},
     # the speed-oriented preset (one epoch, half-batch search and optimisation; BENCHMARKS.md)
     "acdzero_fast-s0": (["--preset", "cpu-fast", "--seed", "0"], True),
