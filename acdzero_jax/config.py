@@ -5,9 +5,9 @@ import dataclasses
 import json
 from typing import Any
 
-from acdzero_jax.networks import NETWORK_PRESETS, NetworkConfig
-from acdzero_jax.search import SearchConfig
-from acdzero_jax.train import TrainConfig
+from acdzero_jax.agent.networks import NETWORK_PRESETS, NetworkConfig
+from acdzero_jax.agent.search import SearchConfig
+from acdzero_jax.training.ppo import TrainConfig
 
 # Presets. "smoke": a minute (mostly compilation); "demo": about 5 minutes on 2 CPU cores, the
 # README's `make train`; "cpu": hours on 2 cores; "paper": the paper's network sizes.
@@ -128,7 +128,7 @@ def from_dict(d: dict) -> TrainConfig:
     unknown = set(d) - {f.name for f in dataclasses.fields(TrainConfig)}
     if unknown:
         raise ValueError(f"config has unknown keys {sorted(unknown)}")
-    from acdzero_jax.dqn import DQNConfig
+    from acdzero_jax.training.dqn import DQNConfig
 
     net = NetworkConfig(**d.pop("net", {}))
     search = SearchConfig(**d.pop("search", {}))

@@ -62,7 +62,7 @@ def _setup(net_preset="cpu", representation="gnn"):
 
     import jax
 
-    from acdzero_jax.networks import NETWORK_PRESETS, make_networks
+    from acdzero_jax.agent.networks import NETWORK_PRESETS, make_networks
 
     cfg = dataclasses.replace(NETWORK_PRESETS[net_preset], representation=representation)
     nets = make_networks(cfg)
@@ -76,7 +76,7 @@ def _views(batch: int, kind: str):
 
     from acdzero_jax.envs.cc4 import CC4Env, obs_graph as G
     from acdzero_jax.envs.cc4.wrappers import VecCC4
-    from acdzero_jax.networks import agent_observations
+    from acdzero_jax.agent.networks import agent_observations
 
     _, ts = jax.jit(VecCC4(CC4Env(), batch).reset)(jax.random.key(1))
     views = jax.vmap(lambda o: agent_observations(o, kind))(ts.observation)
@@ -107,8 +107,8 @@ def search(policy: str, batch: int, candidates: int = 0, batched_root_expansion:
 
     import jax
 
-    from acdzero_jax.agent import search_agents
-    from acdzero_jax.search import SearchConfig, make_search
+    from acdzero_jax.agent.agents import search_agents
+    from acdzero_jax.agent.search import SearchConfig, make_search
 
     nets, params = _setup()
     views, valid, _ = _views(batch, "graph")
@@ -135,8 +135,8 @@ def search(policy: str, batch: int, candidates: int = 0, batched_root_expansion:
 def actor(what: str):
     import jax
 
-    from acdzero_jax.agent import ACDZeroAgents
-    from acdzero_jax.search import actor_policy
+    from acdzero_jax.agent.agents import ACDZeroAgents
+    from acdzero_jax.agent.search import actor_policy
 
     nets, params = _setup()
     if what == "agent":
@@ -160,7 +160,7 @@ def train(algo: str, search: str | None = None, preset: str = "cpu", set: list[s
     import jax
 
     from acdzero_jax.config import TRAIN_PRESETS, apply_overrides
-    from acdzero_jax.train import make_train
+    from acdzero_jax.training.ppo import make_train
 
     cfg = apply_overrides(dataclasses.replace(TRAIN_PRESETS[preset], algo=algo), list(set))
     if search:
@@ -195,7 +195,7 @@ def interleaved(variants: list, preset: str = "cpu", updates: int = 12):
     import jax
 
     from acdzero_jax.config import TRAIN_PRESETS, apply_overrides
-    from acdzero_jax.train import make_train
+    from acdzero_jax.training.ppo import make_train
 
     state = []
     for sets in variants:

@@ -59,7 +59,7 @@ def run(policy: str, episodes: int, seed: int, batch: int):
 
 def compare(report: dict, policy: str, margin_frac: float, reference: str | None) -> dict:
     from acdzero_jax.envs.cc4 import reference as ref_mod
-    from acdzero_jax.stats import welch_tost
+    from acdzero_jax.evaluation.stats import welch_tost
 
     ref = ref_mod.policy_reference(policy, reference)
     r = ref["eval_total"]
@@ -92,7 +92,7 @@ def main(argv=None):
     print(f"CC4 calibration: policy={args.policy} episodes={args.episodes} seed={args.seed}", flush=True)
     res = run(args.policy, args.episodes, args.seed, args.batch)
     s = res["score"]
-    from acdzero_jax.evaluation import breakdown_dict
+    from acdzero_jax.evaluation.protocol import breakdown_dict
 
     report = {
         "policy": args.policy, "episodes": int(len(s)), "seed": args.seed,

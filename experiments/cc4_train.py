@@ -32,7 +32,7 @@ from pathlib import Path
 
 def parse_args(argv=None):
     from acdzero_jax.config import TRAIN_PRESETS
-    from acdzero_jax.train import ABLATIONS, ALGOS
+    from acdzero_jax.training.ppo import ABLATIONS, ALGOS
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1], parents=[multi_host_parser()])
@@ -218,15 +218,15 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     import numpy as np
 
     from acdzero_jax import checkpoint as ckpt
-    from acdzero_jax.train import make_train
+    from acdzero_jax.training.ppo import make_train
 
     if cfg.algo == "dqn_flat":
-        from acdzero_jax.dqn import make_dqn_train
+        from acdzero_jax.training.dqn import make_dqn_train
 
         init, update = make_dqn_train(cfg)
     else:
         init, update, _ = make_train(cfg)
-    from acdzero_jax.train import barrier, gather, jit_sharded, place
+    from acdzero_jax.training.ppo import barrier, gather, jit_sharded, place
 
     init_j, update_j, shardings = jit_sharded(init, update, cfg.n_envs, cfg.devices)
     run_obs = ckpt.obs_version("mlp" if cfg.algo == "dqn_flat" else cfg.net.representation)

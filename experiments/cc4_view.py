@@ -8,7 +8,7 @@
 Plays ``--episodes`` episodes (default 1) of the official protocol from ``--seed`` on the chosen
 engine -- the same episodes as ``cc4_eval`` with the same ``--seed``, ``--episodes`` and
 ``--batch`` -- and shows episode ``--episode`` of them. The page embeds the episode record and
-makes no network request (``acdzero_jax.viewer``); ``--save-record`` also writes the record.
+makes no network request (``acdzero_jax.evaluation.viewer``); ``--save-record`` also writes the record.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from acdzero_jax.envs.cc4.policies import POLICIES as POLICY_NAMES
-from experiments.cc4_eval import add_search_args, check_search_args
+from acdzero_jax.loading import add_search_args, check_search_args
 
 
 def parse_args(argv=None):
@@ -53,8 +53,8 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
-    from acdzero_jax.episode import load_record
-    from acdzero_jax.viewer import render_html, summary_figure
+    from acdzero_jax.evaluation.episode import load_record
+    from acdzero_jax.evaluation.viewer import render_html, summary_figure
 
     if args.record:
         try:
@@ -63,7 +63,7 @@ def main(argv=None):
             print(f"error: {e}", file=sys.stderr)
             return 2
     else:
-        from experiments.cc4_eval import load_and_evaluate
+        from acdzero_jax.loading import load_and_evaluate
 
         args.record = True  # evaluate() keeps the records
         done = load_and_evaluate(args)

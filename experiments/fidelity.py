@@ -39,7 +39,8 @@ def main(argv=None):
                    help="continue the CybORG episodes recorded in OUT's .episodes.jsonl (exactly as uninterrupted)")
     a = p.parse_args(argv)
 
-    from acdzero_jax.envs.cyborg_adapter import CybORGUnavailable, import_cyborg, run_cyborg_episodes
+    from acdzero_jax.envs.cyborg.bridge import CybORGUnavailable, import_cyborg
+    from acdzero_jax.evaluation.cyborg import run_cyborg_episodes
     from acdzero_jax.runtime import enable_compilation_cache
 
     try:
@@ -51,7 +52,7 @@ def main(argv=None):
     from acdzero_jax.envs.cc4 import CC4Config, CC4Env
     from acdzero_jax.envs.cc4.policies import get_policy
     from acdzero_jax.envs.cc4.rollout import policy_from_reference, run_episodes_chunked
-    from acdzero_jax.stats import summary, welch_tost
+    from acdzero_jax.evaluation.stats import summary, welch_tost
 
     acts = {name: policy_from_reference(get_policy(name)) for name in a.policies}
     if a.checkpoint:

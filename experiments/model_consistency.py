@@ -58,7 +58,7 @@ def model_diagnostics(nets, cfg, params, agent, mb, key):
     import jax.numpy as jnp
 
     from acdzero_jax.envs.cc4 import obs_graph as G
-    from acdzero_jax.train import cosine_distance, host_nodes, lookup_samples, red_probe_loss
+    from acdzero_jax.training.ppo import cosine_distance, host_nodes, lookup_samples, red_probe_loss
 
     views = jax.vmap(lambda o: G.agent_graph(o, agent))(mb.obs)
     root = jax.vmap(nets.represent, in_axes=(None, 0))(params, views)
@@ -154,7 +154,7 @@ def main(argv=None):
 
     from acdzero_jax.checkpoint import CheckpointError
     from acdzero_jax.loading import load_policy_fn, load_run_config
-    from acdzero_jax.train import make_train, map_batch
+    from acdzero_jax.training.ppo import make_train, map_batch
 
     try:
         cfg, _ = load_run_config(args.checkpoint)

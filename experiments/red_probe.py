@@ -109,7 +109,7 @@ def main(argv=None):
     from acdzero_jax.envs.cc4 import constants as C
     from acdzero_jax.envs.cc4 import obs_graph as G
     from acdzero_jax.envs.cc4.rollout import blind_observation
-    from acdzero_jax.networks import NETWORK_PRESETS, make_networks
+    from acdzero_jax.agent.networks import NETWORK_PRESETS, make_networks
 
     t0 = time.time()
     obs, red, episode = collect(args.policy, args.envs, args.every, args.seed)

@@ -46,8 +46,9 @@ def label(blue: str) -> str:
 
 
 def run(a) -> int:
-    from experiments import cc4_eval
+    from acdzero_jax.loading import check_eval_args, eval_parser, evaluate_and_write
 
+    parser = eval_parser()
     for blue in a.blue:
         for red in a.reds:
             out = Path(a.out) / FOLDER[a.engine] / f"{label(blue)}--{red}.json"
@@ -57,7 +58,8 @@ def run(a) -> int:
             src = ["--policy", blue] if blue in POLICIES else ["--checkpoint", blue]
             argv = [*src, "--red", red, "--env", a.engine, "--episodes", str(a.episodes), "--seed", str(a.seed),
                     "--out", str(out)]
-            if cc4_eval.main(argv) != 0:
+            if evaluate_and_write(check_eval_args(parser, parser.parse_args(argv)),
+                                  "python -m experiments.cc4_eval " + " ".join(argv)) != 0:
                 return 2
     return 0
 

@@ -48,13 +48,6 @@ def parse_args(argv=None):
     return a
 
 
-def paired(d: np.ndarray) -> dict:
-    d = np.asarray(d, np.float64)
-    se = float(d.std(ddof=1) / np.sqrt(len(d)))
-    return {"mean": float(d.mean()), "se": se, "ci95": [float(d.mean() - 1.96 * se), float(d.mean() + 1.96 * se)],
-            "n": int(len(d))}
-
-
 def main(argv=None):
     args = parse_args(argv)
     from acdzero_jax.runtime import enable_compilation_cache
@@ -66,6 +59,7 @@ def main(argv=None):
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4 import constants as C
     from acdzero_jax.envs.cc4.rollout import play
+    from acdzero_jax.evaluation.stats import mean_ci as paired
     from acdzero_jax.loading import load_policy_fn
 
     try:

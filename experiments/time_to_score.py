@@ -91,11 +91,10 @@ def main(argv=None):
     from acdzero_jax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
-    from experiments.cc4_eval import evaluate_jax
     from acdzero_jax.checkpoint import CheckpointError
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4.rollout import episode_runner
-    from acdzero_jax.evaluation import collect_for_metrics
+    from acdzero_jax.evaluation.protocol import collect_for_metrics, evaluate_jax
     from acdzero_jax.loading import load_policy_fn
 
     out = Path(args.out)

@@ -15,8 +15,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 SHARDED = textwrap.dedent("""
     import jax, numpy as np
-    from acdzero_jax.train import TrainConfig, make_train, jit_sharded
-    from acdzero_jax.networks import NETWORK_PRESETS
+    from acdzero_jax.training.ppo import TrainConfig, make_train, jit_sharded
+    from acdzero_jax.agent.networks import NETWORK_PRESETS
     assert len(jax.devices()) == 4
     cfg = TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=8, rollout_steps=4, n_epochs=1, n_minibatches=2,
                       unroll_steps=2)
@@ -52,8 +52,8 @@ DIST = textwrap.dedent("""
     pid, port = int(sys.argv[1]), sys.argv[2]
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(f"127.0.0.1:{port}", num_processes=2, process_id=pid)
-    from acdzero_jax.train import TrainConfig, make_train, jit_sharded
-    from acdzero_jax.networks import NETWORK_PRESETS
+    from acdzero_jax.training.ppo import TrainConfig, make_train, jit_sharded
+    from acdzero_jax.agent.networks import NETWORK_PRESETS
     cfg = TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=4, rollout_steps=4, n_epochs=1, n_minibatches=2,
                       unroll_steps=1, devices=0)
     init, update, _ = make_train(cfg)

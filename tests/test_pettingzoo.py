@@ -86,3 +86,59 @@ def test_host_vec_env_auto_resets_and_reports_scores():
     assert done.all() and (info["episode_score"] < -1000).all()  # Sleep loses thousands
     with pytest.raises(ValueError, match="shape"):
         env.step(sleep[:2])
+
+
+@needs_pettingzoo
+def test_parallel_env_rejects_bad_actions_with_a_clear_error():
+    env = parallel_env(seed=0)
+    env.reset()
+    actions = {a: int(A.SLEEP_INDEX[i]) for i, a in enumerate(AGENTS)}
+    for bad, error, words in ((999, ValueError, ["blue_agent_0", "999", "0..81"]),
+                              (-1, ValueError, ["blue_agent_0", "-1", "0..81"]),
+                              (1.5, TypeError, ["blue_agent_0", "1.5", "integer"]),
+                              ("Sleep", TypeError, ["blue_agent_0", "'Sleep'", "integer"]),
+                              (True, TypeError, ["blue_agent_0", "True"])):
+        with pytest.raises(error) as e:
+            env.step({**actions, "blue_agent_0": bad})
+        assert all(w in str(e.value) for w in words), str(e.value)
+    with pytest.raises(TypeError, match="dict"):
+        env.step([0, 0, 0, 0, 0])
+    env.step({**actions, "blue_agent_4": np.int64(241)})  # numpy integers, the last index of agent 4
+
+
+@needs_pettingzoo
+def test_parallel_env_missing_agent_sleeps_and_masked_actions_execute_sleep():
+    """A missing agent Sleeps and an in-range masked index executes Sleep, as in the original: both
+    play exactly the episode that explicit Sleeps play."""
+    def play(make_actions):
+        env = parallel_env(seed=3)
+        obs, infos = env.reset(seed=3)
+        out = []
+        for _ in range(25):
+            obs, r, *_, infos = env.step(make_actions(infos))
+            out.append((r["blue_agent_0"], obs["blue_agent_4"].copy()))
+        return out
+
+    sleep = lambda infos: {a: int(A.SLEEP_INDEX[i]) for i, a in enumerate(AGENTS)}  # noqa: E731
+
+    def masked(infos):  # agent 0 submits a masked (absent-host) index, the others Sleep
+        idx = np.nonzero(~np.asarray(infos["blue_agent_0"]["action_mask"], bool))[0]
+        return {**sleep(infos), "blue_agent_0": int(idx[0])} if len(idx) else sleep(infos)
+
+    ref = play(sleep)
+    for other in (play(lambda infos: {a: v for a, v in sleep(infos).items() if a != "blue_agent_2"}), play(masked)):
+        assert all(x[0] == y[0] and np.array_equal(x[1], y[1]) for x, y in zip(ref, other))
+
+
+def test_host_vec_env_rejects_out_of_range_actions():
+    env = HostVecEnv(n_envs=2, seed=0)
+    env.reset()
+    acts = np.tile(A.SLEEP_INDEX, (2, 1))
+    for agent, value, top in ((0, 500, 81), (4, 500, 241), (1, -1, 81), (0, 82, 81)):
+        bad = acts.copy()
+        bad[1, agent] = value
+        with pytest.raises(ValueError, match=rf"actions\[1, {agent}\] = {value} for blue_agent_{agent} .*0\.\.{top}"):
+            env.step(bad)
+    with pytest.raises(ValueError, match="integers"):
+        env.step(acts.astype(float) + 0.5)
+    env.step(acts)  # still usable after the errors

@@ -13,7 +13,7 @@ EPISODES, SEED = 30, 777
 
 
 def _scores(act) -> np.ndarray:
-    from experiments.cc4_eval import evaluate_jax
+    from acdzero_jax.evaluation.protocol import evaluate_jax
 
     return np.asarray(evaluate_jax(act, EPISODES, SEED, EPISODES)["scores"], np.float64)
 

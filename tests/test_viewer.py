@@ -13,8 +13,8 @@ from acdzero_jax.envs.cc4 import CC4Env
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.policies import get_policy
 from acdzero_jax.envs.cc4.rollout import policy_from_reference, run_episodes
-from acdzero_jax.episode import check_record, collect_for_record, records_from
-from acdzero_jax.viewer import render_html, summary_figure
+from acdzero_jax.evaluation.episode import check_record, collect_for_record, records_from
+from acdzero_jax.evaluation.viewer import render_html, summary_figure
 
 ENV = CC4Env()
 

@@ -9,7 +9,7 @@ import pytest
 
 from acdzero_jax.envs.cc4 import CC4Env, actions as A, constants as C, policies
 from acdzero_jax.envs.cc4.rollout import blind_observation, blinded, policy_from_reference
-from acdzero_jax.train import TrainConfig, credited_reward, red_potential, zone_reward
+from acdzero_jax.training.ppo import TrainConfig, credited_reward, red_potential, zone_reward
 
 UNDEFENDED = ~C.BLUE_ZONE.any(0)  # contractor network, internet
 
@@ -107,6 +107,38 @@ def test_alert_restore_restores_the_alerted_host():
     acts = np.asarray(jax.vmap(lambda k: policies.alert_restore(late, late.action_mask, k))(
         jax.random.split(jax.random.key(2), 200)))
     assert (acts[:, 1] != A.action_index(1, C.B_RESTORE, slot=slot)).mean() > 0.9  # alert expired
+
+
+def test_analyse_restore_analyses_in_turn_and_restores_what_an_analyse_found():
+    env = CC4Env()
+    _, ts = env.reset(jax.random.key(0))
+    obs = ts.observation
+    pol = jax.jit(policies.analyse_restore)
+    mine = [np.where((C.HOST_BLUE == i) & np.asarray(obs.host_exists))[0] for i in range(C.N_BLUE)]
+    analyse = lambda i, h: A.action_index(i, C.B_ANALYSE, slot=int(h))  # noqa: E731
+    # the first step: every agent Analyses its first existing host
+    np.testing.assert_array_equal(np.asarray(pol(obs, obs.action_mask, None)),
+                                  [min((analyse(i, h) for h in mine[i])) for i in range(C.N_BLUE)])
+    # the turn: after Analyse(h) comes the next existing host of the agent, in the layout's order, and it wraps
+    order = sorted(mine[1], key=lambda h: analyse(1, h))
+    seq, o = [], obs
+    for _ in range(len(order) + 1):
+        a = np.asarray(pol(o, o.action_mask, None))
+        seq.append(int(a[1]))
+        o = o.replace(action=o.action.at[1].set(a[1]))
+    assert seq == [analyse(1, h) for h in order + order[:1]]
+    # a host whose last Analyse listed cmd.sh (or escalate.sh) is Restored; the turn resumes after it
+    h = order[2]
+    found = o.replace(found_esc=o.found_esc.at[h].set(True))
+    restore = A.action_index(1, C.B_RESTORE, slot=int(h))
+    assert int(pol(found, found.action_mask, None)[1]) == restore
+    after = o.replace(action=o.action.at[1].set(restore))
+    assert int(pol(after, after.action_mask, None)[1]) == analyse(1, order[3])
+    # a busy agent Sleeps (its submission would be discarded)
+    busy = found.replace(busy=found.busy.at[1].set(True))
+    assert int(pol(busy, busy.action_mask, None)[1]) == A.SLEEP_INDEX[1]
+    # it reads no alert: blinding changes nothing
+    assert np.array_equal(pol(found, found.action_mask, None), pol(blind_observation(found), found.action_mask, None))
 
 
 def test_blinding_removes_every_alert_and_nothing_else(random_play):

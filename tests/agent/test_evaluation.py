@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from acdzero_jax.envs.cc4 import constants as C
-from acdzero_jax.evaluation import compromise_intervals, metrics_from, score_stats
+from acdzero_jax.evaluation.protocol import compromise_intervals, metrics_from, score_stats
 
 H = C.N_HOSTS
 RZA0 = int(C.SERVER0_SLOT[C.RZA])
@@ -97,7 +97,7 @@ def test_a_policy_made_for_another_observation_is_refused(tmp_path):
     from acdzero_jax import checkpoint as ckpt
     from acdzero_jax.config import TRAIN_PRESETS, to_dict
     from acdzero_jax.loading import load_act
-    from acdzero_jax.networks import make_networks
+    from acdzero_jax.agent.networks import make_networks
 
     cfg = TRAIN_PRESETS["smoke"]
     nets = make_networks(cfg.net)

@@ -10,7 +10,7 @@ from hypothesis import given, settings, strategies as st
 
 from acdzero_jax.envs.cc4 import CC4Env, constants as C
 from acdzero_jax.envs.cc4 import obs_graph as G
-from acdzero_jax.networks import (ACTION_TARGET, N_ACTIONS, N_TARGETS, NETWORK_PRESETS, NetworkConfig, action_keys,
+from acdzero_jax.agent.networks import (ACTION_TARGET, N_ACTIONS, N_TARGETS, NETWORK_PRESETS, NetworkConfig, action_keys,
                                   agent_observations, make_networks, typed_inputs)
 
 from ..cc4.test_observations import _permute_hosts
@@ -159,7 +159,7 @@ def test_compact_graphs_give_the_same_root_as_full_graphs(rep):
 
 
 def test_map_agents_equals_a_plain_vmap():
-    from acdzero_jax.agent import map_agents
+    from acdzero_jax.agent.agents import map_agents
 
     nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], compact_graphs=True))
     assert nets.compact_graphs and not NETS.compact_graphs  # the "smoke" preset runs full graphs only
@@ -177,7 +177,7 @@ def test_map_agents_equals_a_plain_vmap():
 
 @pytest.mark.parametrize("shape", [(32, 32), (16, 48), (48, 16)])
 def test_orthogonal_init_equals_jax_orthogonal_without_lapack(shape):
-    from acdzero_jax.networks import orthogonal_init
+    from acdzero_jax.agent.networks import orthogonal_init
 
     key = jax.random.key(7)
     ours = jax.jit(orthogonal_init(2.0), static_argnums=1)(key, shape)

@@ -8,8 +8,8 @@ import pytest
 
 from acdzero_jax.envs.cc4 import CC4Env
 from acdzero_jax.envs.cc4 import obs_graph as G
-from acdzero_jax.networks import NETWORK_PRESETS, make_networks
-from acdzero_jax.search import SearchConfig, actor_policy, make_search
+from acdzero_jax.agent.networks import NETWORK_PRESETS, make_networks
+from acdzero_jax.agent.search import SearchConfig, actor_policy, make_search
 
 NETS = make_networks(NETWORK_PRESETS["smoke"])
 PARAMS = NETS.init(jax.random.key(0))
@@ -94,7 +94,7 @@ def test_actor_policy_respects_the_mask():
 
 @pytest.mark.slow  # compiles two 5-agent searches (~1 min on 2 cores)
 def test_search_capacity_searches_deciding_environments_first():
-    from acdzero_jax.agent import ACDZeroAgents
+    from acdzero_jax.agent.agents import ACDZeroAgents
 
     params5 = jax.vmap(NETS.init)(jax.random.split(jax.random.key(0), 5))
     obs = TS.observation
@@ -199,7 +199,7 @@ def test_batched_root_expansion_writes_mctx_tree(train):
 def test_batched_root_expansion_falls_back_to_mctx_search():
     """A root with fewer valid candidates than simulations revisits children: the whole batch then
     takes mctx.search, also when the search is vmapped (over agents) with an axis name."""
-    from acdzero_jax.search import root_outputs
+    from acdzero_jax.agent.search import root_outputs
 
     cfg = SearchConfig(policy="gumbel", num_simulations=8, max_num_considered_actions=8, num_candidates=12)
     search, ref = (make_search(NETS, dataclasses.replace(cfg, batched_root_expansion=b)) for b in (True, False))
@@ -224,7 +224,7 @@ def test_batched_root_expansion_falls_back_to_mctx_search():
 def test_decide_acts_with_the_search_or_samples_the_actor():
     """``act_with_search`` (traced): deciding agents take the search's action, or else a sample of
     the actor's prior drawn with the actor's key (the draw is skipped when acting with the search)."""
-    from acdzero_jax.agent import ACDZeroAgents
+    from acdzero_jax.agent.agents import ACDZeroAgents
 
     params5 = jax.vmap(NETS.init)(jax.random.split(jax.random.key(0), 5))
     agents = ACDZeroAgents(NETS, SearchConfig(policy="gumbel"))

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from acdzero_jax.config import TRAIN_PRESETS
-from acdzero_jax.networks import NETWORK_PRESETS
-from acdzero_jax.train import (TrainConfig, cosine_distance, distill_kl, learning_rate, lookup_samples,
+from acdzero_jax.agent.networks import NETWORK_PRESETS
+from acdzero_jax.training.ppo import (TrainConfig, cosine_distance, distill_kl, learning_rate, lookup_samples,
                                make_train, map_batch, ppo_clip_loss, semi_mdp_gae, unroll_targets)
 
 
@@ -229,7 +229,7 @@ def test_swapping_the_representation_trains(algo):
 
 def test_custom_networks_can_be_passed_in():
     # a fork's networks: reuse the default functions but wrap represent (e.g. a different GNN)
-    from acdzero_jax.networks import AgentNetworks, make_networks
+    from acdzero_jax.agent.networks import AgentNetworks, make_networks
 
     base = make_networks(NETWORK_PRESETS["smoke"])
     calls = []
@@ -264,7 +264,7 @@ def test_config_validation():
 
 def test_red_probe_loss_hand_computed_and_labels_follow_the_agent_slots():
     from acdzero_jax.envs.cc4 import obs_graph as G
-    from acdzero_jax.train import red_labels, red_probe_loss
+    from acdzero_jax.training.ppo import red_labels, red_probe_loss
 
     logits = jnp.array([[0.0, 2.0, -1.0], [1.0, 1.0, 1.0]])
     label = jnp.array([[True, True, False], [False, True, True]])
@@ -346,7 +346,7 @@ def test_red_probe_unroll_trains_the_latent_host_head_along_the_unroll():
     assert extra and all("host_query" in p for p in extra)
     # the head's output depends on the latent
     p0 = jax.tree.map(lambda x: x[0], runner.params)
-    from acdzero_jax.networks import N_TARGETS
+    from acdzero_jax.agent.networks import N_TARGETS
     keys = jnp.ones((N_TARGETS, net.key))
     h = train.networks.host_head
     assert not np.allclose(h(p0, keys, jnp.zeros(net.latent)), h(p0, keys, jnp.ones(net.latent)))

@@ -19,6 +19,8 @@ Both need only numpy on the caller's side; :func:`parallel_env` needs ``pettingz
 """
 from __future__ import annotations
 
+import operator
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,6 +33,25 @@ from acdzero_jax.envs.cc4.wrappers import VecCC4
 
 AGENTS = tuple(f"blue_agent_{i}" for i in range(C.N_BLUE))
 REDS = C.RED_TEAMS  # fsm (FiniteStateRedAgent, official), discovery_fsm, sleep, random_select
+
+
+def _action_index(agent: str, value, n: int) -> int:
+    """``value`` as an action index of ``agent`` in ``[0, n)``, or a clear error naming both.
+
+    Integers (Python, numpy, 0-d integer arrays) only: the original indexes its action list with
+    the value, so a float or a string is no action there either, and a negative index is no
+    action of ours (in the original it would silently pick an action from the end of the list).
+    """
+    try:
+        if isinstance(value, (bool, np.bool_)):
+            raise TypeError
+        v = operator.index(value)
+    except TypeError:
+        raise TypeError(f"action for {agent} must be an integer index in [0, {n}), got {value!r} "
+                        f"({type(value).__name__})") from None
+    if not 0 <= v < n:
+        raise ValueError(f"action {v} for {agent} is out of range: valid indices are 0..{n - 1}")
+    return v
 
 
 def _config(red, config: CC4Config | None) -> CC4Config:
@@ -47,7 +68,10 @@ class HostVecEnv:
     ``step(actions int[N, 5], messages bool[N, 5, 8] | None) -> (obs, reward float32[N],
     done bool[N], mask, info)``. On the step that ends an episode, ``obs`` and ``mask`` already
     belong to the next one and ``info["episode_score"][n]`` holds the finished episode's official
-    score (NaN elsewhere). Agents 0-3 use the first 92 observation values and 82 actions.
+    score (NaN elsewhere). Agents 0-3 use the first 92 observation values and 82 actions:
+    ``actions[:, i]`` must be integers in ``[0, n_actions(i))`` (82 or 242), anything else is a
+    ``ValueError`` naming the environment, the agent, the value and the range. An index that is in
+    range but masked (a host absent this episode) executes Sleep, as in the original.
     """
 
     def __init__(self, n_envs: int = 1, seed: int = 0, red: str = "fsm", config: CC4Config | None = None):
@@ -80,6 +104,11 @@ class HostVecEnv:
         if actions.shape != (self.n_envs, C.N_BLUE) or actions.dtype.kind not in "iu":
             raise ValueError(f"actions must be integers of shape {(self.n_envs, C.N_BLUE)}, got {actions.dtype} "
                              f"{actions.shape}")
+        bad = (actions < 0) | (actions >= A.N_ACTIONS[None])
+        if bad.any():
+            n, i = (int(x) for x in np.argwhere(bad)[0])
+            raise ValueError(f"actions[{n}, {i}] = {int(actions[n, i])} for {AGENTS[i]} (environment {n}) is out of "
+                             f"range: valid indices are 0..{int(A.N_ACTIONS[i]) - 1}")
         if messages is None:
             messages = np.zeros((self.n_envs, C.N_BLUE, C.MESSAGE_BITS), bool)
         messages = np.asarray(messages)
@@ -98,7 +127,14 @@ class HostVecEnv:
 
 def parallel_env(seed: int | None = None, pad_spaces: bool = False, red: str = "fsm"):
     """A PettingZoo ``ParallelEnv`` over the simulator, in the original wrapper's conventions
-    (module docstring). ``seed``: the first ``reset()``'s default seed."""
+    (module docstring). ``seed``: the first ``reset()``'s default seed.
+
+    ``step(actions, messages=None)``: ``actions`` maps agent names to integer indices in
+    ``[0, action_space(agent).n)``; an out-of-range, negative or non-integer value is an error
+    that names the agent, the value and the range, and an unknown agent name is an error. An
+    in-range but masked index executes Sleep, and an agent missing from ``actions`` Sleeps, as in
+    the original (its blue agent class, a SleepAgent in the official setup, acts for it).
+    """
     try:
         from gymnasium import spaces
         from pettingzoo import ParallelEnv
@@ -141,10 +177,13 @@ def parallel_env(seed: int | None = None, pad_spaces: bool = False, red: str = "
         def step(self, actions, messages=None):
             if not self.agents:
                 raise RuntimeError("step() after the episode ended: call reset()")
-            missing = [a for a in actions if a not in AGENTS]
-            if missing:
-                raise ValueError(f"unknown agents {missing} (agents are {list(AGENTS)})")
-            acts = np.array([[int(actions.get(a, A.SLEEP_INDEX[i])) for i, a in enumerate(AGENTS)]])
+            if not isinstance(actions, dict):
+                raise TypeError(f"actions must be a dict of agent name -> action index, got {type(actions).__name__}")
+            unknown = [a for a in actions if a not in AGENTS]
+            if unknown:
+                raise ValueError(f"unknown agents {unknown} (agents are {list(AGENTS)})")
+            acts = np.array([[_action_index(a, actions[a], self._n_act[a]) if a in actions else A.SLEEP_INDEX[i]
+                              for i, a in enumerate(AGENTS)]])
             msgs = None
             if messages is not None:
                 msgs = np.zeros((1, C.N_BLUE, C.MESSAGE_BITS), bool)

@@ -14,6 +14,14 @@
   one of its hosts with a process-creation alert in the last ``ALERT_WINDOW`` steps
   (``obs.last_proc``: the agent's memory of its own flat observations); with none, it behaves as ``blind_recover`` with probability ``BLIND_RATE`` and Sleeps
   otherwise. It shows what reading the alerts is worth on this simulator.
+* ``analyse_restore``: the leaderboard's level (CC4's third official entry, "Analyse Restore v1",
+  is a loop of this kind), written from its description. Deterministic: an idle agent Restores
+  its first host whose last Analyse listed ``cmd.sh`` or ``escalate.sh`` (``obs.found_cmd`` /
+  ``obs.found_esc``, what its own Analyses returned); otherwise it Analyses the next existing host
+  of its subnets in turn, in its action layout's order, after the host of its last action
+  (``obs.action``: what it submitted itself), so the turn needs no memory beyond the observation.
+  No Remove, decoys, blocks or messages; a busy agent Sleeps. It reads no alert. The floor a
+  learned defender must clear.
 * ``random_unmasked``: uniform over all ``[0, n_actions)`` indices of the agent, absent-slot ones
   included (they execute Sleep): the policy behind ``reference.json``'s "random" figures.
 """
@@ -32,6 +40,19 @@ _N = jnp.asarray(A.N_ACTIONS)
 _RECOVER = jnp.asarray((A.ACTION_VERB == C.B_REMOVE) | (A.ACTION_VERB == C.B_RESTORE)) & ~jnp.asarray(A.ACTION_IS_PADDING)
 _RESTORE = jnp.asarray(A.ACTION_VERB == C.B_RESTORE) & ~jnp.asarray(A.ACTION_IS_PADDING)
 _HOST = jnp.asarray(np.maximum(A.ACTION_HOST, 0))
+_ANALYSE = jnp.asarray(A.ACTION_VERB == C.B_ANALYSE) & ~jnp.asarray(A.ACTION_IS_PADDING)
+
+
+def _analyse_position() -> np.ndarray:
+    """int32[5, H]: the flat index of agent i's Analyse of host slot h (-1: not the agent's host)."""
+    pos = np.full((C.N_BLUE, C.N_HOSTS), -1, np.int32)
+    for i in range(C.N_BLUE):
+        for idx in np.nonzero((A.ACTION_VERB[i] == C.B_ANALYSE) & ~A.ACTION_IS_PADDING[i])[0]:
+            pos[i, A.ACTION_HOST[i, idx]] = idx
+    return pos
+
+
+_ANALYSE_AT = jnp.asarray(_analyse_position())
 ALERT_WINDOW = 4  # steps an alert stays actionable for alert_restore
 BLIND_RATE = 0.25  # alert_restore's chance of a blind Remove/Restore when no alert is pending
 
@@ -69,8 +90,24 @@ def alert_restore(obs, mask, key):
     return jnp.where(obs.busy, _SLEEP, jnp.where(has_alert, alert_idx, fallback))
 
 
+def analyse_restore(obs, mask, key):
+    del key
+    agents = jnp.arange(C.N_BLUE)
+    found = (obs.found_cmd | obs.found_esc)[_HOST]  # [5, 242]: the index's host showed malware
+    restore = mask & _RESTORE & found
+    analyse = mask & _ANALYSE
+    last_host = jnp.asarray(A.ACTION_HOST)[agents, obs.action]  # -1 for Sleep and the like
+    after = jnp.where(last_host >= 0, _ANALYSE_AT[agents, jnp.maximum(last_host, 0)], -1)  # [5]
+    later = analyse & (jnp.arange(A.MAX_ACTIONS)[None] > after[:, None])
+    nxt = jnp.where(later.any(-1), jnp.argmax(later, -1), jnp.argmax(analyse, -1))
+    nxt = jnp.where(analyse.any(-1), nxt, _SLEEP)
+    act = jnp.where(restore.any(-1), jnp.argmax(restore, -1), nxt)
+    return jnp.where(obs.busy, _SLEEP, act).astype(jnp.int32)
+
+
 POLICIES = {"sleep": sleep, "random": random, "random_unmasked": random_unmasked,
-            "blind_recover": blind_recover, "alert_restore": alert_restore}
+            "blind_recover": blind_recover, "alert_restore": alert_restore,
+            "analyse_restore": analyse_restore}
 
 
 def get_policy(name: str):

@@ -1,0 +1,1 @@
+"""Training: fused PPO + distillation + value (``ppo``) and the DQN baseline (``dqn``)."""

@@ -1,0 +1,194 @@
+"""The oracle bound: how much could any look-ahead over the actor's own candidate actions gain?
+
+    python -m experiments.oracle_bound --checkpoint results/checkpoints/cpu_long_probe-seed0-u005100 \
+        --episodes 4 --starts 100 250 400 --candidates 8 --rollouts 8 --seed 777 \
+        --out results/oracle_bound/strong-seed0.json
+
+The simulator's state is a pytree, so it can be copied. ``--episodes`` validation episodes are
+played by the actor (sampling, the deployment mode) from ``--seed``. At each step of ``--starts``
+the state is copied, and for every agent that is idle there (a decision point; a busy agent's
+submission would be discarded) each of the actor's ``--candidates`` most likely actions is taken
+once, the other agents acting as the actor does, and the actor plays on to the episode's end
+(``--rollouts`` paired rollouts with common random numbers: the same environment and policy keys
+for every candidate). The baseline is the actor's own choice (its sample, in the same rollouts).
+
+An action picked as the best of several noisy estimates looks better than it is, so the rollouts
+come in two independent sets: the best candidate of one set is scored on the other (and vice
+versa, averaged). That gain, per decision, in points of the official score (the first 498
+rewards), is the bound's estimate: what choosing this one decision by a perfect look-ahead over the
+top candidates adds, the rest played by the actor. Mean, standard error and 95 % CI over the
+decisions; also the in-sample best (optimistic) and how often the best is the actor's most likely
+action. Reports the cost (env-steps, seconds). The evaluation seed 12345 is refused.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+EVAL_SEED = 12345
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", required=True, help="an actor-critic run folder (ACDZero, GCN/MLP PPO)")
+    p.add_argument("--episodes", type=int, default=4)
+    p.add_argument("--starts", type=int, nargs="+", default=[100, 250, 400])
+    p.add_argument("--agents", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="whose decisions (0-4)")
+    p.add_argument("--candidates", type=int, default=8, help="the actor's top-C actions tried at each decision")
+    p.add_argument("--rollouts", type=int, default=8, help="paired rollouts per candidate in each of the two sets")
+    p.add_argument("--seed", type=int, default=777)
+    p.add_argument("--out", required=True)
+    a = p.parse_args(argv)
+    if a.seed == EVAL_SEED:
+        p.error(f"--seed {EVAL_SEED} is the evaluation seed of the reported tables; use a validation seed")
+    if a.episodes < 1 or a.candidates < 1 or a.rollouts < 1:
+        p.error("--episodes, --candidates and --rollouts must be >= 1")
+    if not set(a.agents) <= set(range(5)):
+        p.error("--agents must lie in 0..4")
+    a.starts = sorted(set(a.starts))
+    if a.starts[0] < 0 or a.starts[-1] >= 497:
+        p.error("--starts must lie in [0, 497)")
+    return a
+
+
+def cross_fit_gain(q: np.ndarray) -> tuple[float, float, int]:
+    """``q[set, c]``: mean return of candidate c (0 = the actor's own choice) in two independent
+    rollout sets. Returns (the cross-fitted gain of the best candidate over the actor's own choice,
+    the in-sample gain of the best over both sets, the index of the candidate picked on both sets)."""
+    gains = []
+    for sel, ev in ((0, 1), (1, 0)):
+        best = 1 + int(np.argmax(q[sel, 1:]))
+        gains.append(q[ev, best] - q[ev, 0])
+    both = q.mean(0)
+    best = 1 + int(np.argmax(both[1:]))
+    return float(np.mean(gains)), float(both[best] - both[0]), best
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    from acdzero_jax.runtime import enable_compilation_cache
+
+    enable_compilation_cache()
+    import jax
+    import jax.numpy as jnp
+
+    from acdzero_jax.checkpoint import CheckpointError
+    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.envs.cc4 import constants as C
+    from acdzero_jax.envs.cc4 import obs_graph as G
+    from acdzero_jax.envs.cc4.actions import SLEEP_INDEX
+    from acdzero_jax.envs.cc4.rollout import play
+    from acdzero_jax.evaluation.stats import mean_ci as summary
+    from acdzero_jax.loading import load_agents
+
+    try:
+        agents, params, info = load_agents(args.checkpoint)
+    except (CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    env = CC4Env()
+    T = env.config.episode_length
+    C_, M = args.candidates, args.rollouts
+    to_flat = jnp.asarray(G.GRAPH_TO_FLAT)
+    sleep = jnp.asarray(SLEEP_INDEX)
+
+    def actor(p, obs, key):
+        return agents.act(p, obs, key)
+
+    def candidates(p, obs, agent):
+        """The agent's top-C actions (flat indices) by the actor's probabilities, and those probabilities."""
+        d = agents.decide(p, jax.tree.map(lambda x: x[None], obs), jax.random.key(0), search=False, train=True)
+        w = d.search_policy[0, agent]
+        top = jnp.argsort(-w)[:C_]
+        flat = to_flat[agent, top]
+        return jnp.where(flat >= 0, flat, sleep[agent]), w[top], top == jnp.argmax(w)
+
+    def rollout(p, state, ts, agent, forced, keys):
+        """Rewards of one rollout: the first step with the agent's action ``forced`` (-1: the actor's
+        own), then the actor to the end (``len(keys)`` steps in all)."""
+        k_act, k_env = jax.random.split(keys[0])
+        actions, messages = actor(p, ts.observation, k_act)
+        actions = jnp.where(forced >= 0, actions.at[agent].set(forced), actions)
+        state, ts = env.step(state, actions, messages, k_env)
+        _, _, rest = play(env, lambda o, k: actor(p, o, k), state, ts, keys[1:])
+        return jnp.concatenate([ts.reward[None], rest])
+
+    @jax.jit
+    def decision_returns(p, state, ts, agent, keys):
+        """[E, 2 sets, C + 1, M] scored returns from each episode's state (candidate 0: the actor's own)."""
+        def per_episode(state, ts, keys):
+            flat, prob, is_top = candidates(p, ts.observation, agent)
+            forced = jnp.concatenate([jnp.array([-1], jnp.int32), flat.astype(jnp.int32)])
+            per_rollout = jax.vmap(lambda f, k: rollout(p, state, ts, agent, f, k), in_axes=(None, 0))
+            r = jax.vmap(lambda k_set: jax.vmap(lambda f: per_rollout(f, k_set))(forced))(keys)  # [2, C+1, M, L]
+            scored = jnp.arange(r.shape[-1]) < C.SCORED_STEPS - ts.observation.t
+            return (r * scored).sum(-1), flat, prob, ts.observation.busy[agent]
+        return jax.vmap(per_episode)(state, ts, keys)
+
+    @jax.jit
+    def advance(p, state, ts, keys):
+        return jax.vmap(lambda s, t, k: play(env, lambda o, kk: actor(p, o, kk), s, t, k))(state, ts, keys)
+
+    k_reset, k_run, k_branch = jax.random.split(jax.random.key(args.seed), 3)
+    state, ts = jax.vmap(env.reset)(jax.random.split(k_reset, args.episodes))
+    t_now, rows, env_steps, t0 = 0, [], 0, time.time()
+    for start in args.starts:
+        if start > t_now:
+            keys = jax.random.split(jax.random.fold_in(k_run, start), (args.episodes, start - t_now))
+            state, ts, _ = advance(params, state, ts, keys)
+            env_steps += args.episodes * (start - t_now)
+            t_now = start
+        L = T - args.starts[0]  # one branch length for every start (one compilation; the rest adds 0)
+        for agent in args.agents:
+            t1 = time.time()
+            keys = jax.random.split(jax.random.fold_in(jax.random.fold_in(k_branch, start), agent),
+                                    (args.episodes, 2, M, L))
+            ret, flat, prob, busy = jax.device_get(decision_returns(params, state, ts, jnp.int32(agent), keys))
+            env_steps += args.episodes * 2 * (C_ + 1) * M * (T - start)
+            for e in range(args.episodes):
+                if busy[e]:
+                    continue
+                q = ret[e].mean(-1)  # [2, C+1]
+                gain, in_sample, best = cross_fit_gain(q)
+                rows.append({"episode": e, "start": start, "agent": agent, "gain": gain, "in_sample_gain": in_sample,
+                             "best": int(flat[e, best - 1]), "best_rank": best - 1, "actor_top": int(flat[e, 0]),
+                             "candidates": flat[e].tolist(), "probs": prob[e].tolist(), "q": q.tolist()})
+            done = [r for r in rows if r["start"] == start and r["agent"] == agent]
+            print(f"start {start} agent {agent}: {len(done)} decisions, gain "
+                  f"{np.mean([r['gain'] for r in done]) if done else float('nan'):+.1f} "
+                  f"({time.time() - t1:.0f}s)", flush=True)
+    seconds = time.time() - t0
+    gains = [r["gain"] for r in rows]
+    report = {
+        "checkpoint": args.checkpoint, "algo": info.get("algo"), "seed": args.seed, "episodes": args.episodes,
+        "starts": args.starts, "agents": args.agents, "candidates": C_, "rollouts": M,
+        "gain": summary(gains) if len(gains) > 1 else None,
+        "in_sample_gain": summary([r["in_sample_gain"] for r in rows]) if len(rows) > 1 else None,
+        "best_is_actor_top": float(np.mean([r["best_rank"] == 0 for r in rows])) if rows else None,
+        "by_start": {str(s): summary([r["gain"] for r in rows if r["start"] == s])
+                     for s in args.starts if sum(r["start"] == s for r in rows) > 1},
+        "by_agent": {str(g): summary([r["gain"] for r in rows if r["agent"] == g])
+                     for g in args.agents if sum(r["agent"] == g for r in rows) > 1},
+        "decisions": len(rows), "cost": {"env_steps": env_steps, "seconds": seconds,
+                                         "env_steps_per_decision": env_steps / max(len(rows), 1),
+                                         "seconds_per_decision": seconds / max(len(rows), 1)},
+        "rows": rows,
+        "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=1))
+    if report["gain"]:
+        g, s = report["gain"], report["in_sample_gain"]
+        print(f"oracle gain per decision (cross-fitted): {g['mean']:+.2f} +- {g['se']:.2f} (95 % CI [{g['ci95'][0]:.2f}, "
+              f"{g['ci95'][1]:.2f}], n = {g['n']}); in-sample {s['mean']:+.2f}; the best is the actor's top action in "
+              f"{100 * report['best_is_actor_top']:.0f} % of decisions")
+    print(f"cost: {env_steps:,} env-steps in {seconds:.0f}s; wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
