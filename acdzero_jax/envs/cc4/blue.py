@@ -31,7 +31,9 @@ from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import pids
 from acdzero_jax.envs.cc4.red import any_red_on_host, delete_sessions
 from acdzero_jax.envs.cc4.sampling import choose_uniform
-from acdzero_jax.envs.cc4.state import BlueState, HostState, RedState, Topology
+from acdzero_jax.envs.cc4.state import (
+    SESS_ALIVE, SESS_HOST_MASK, SESS_PID_MASK, SESS_PID_SHIFT, SESS_ROOT, BlueState, HostState, RedState, Topology,
+)
 
 _VERB = jnp.asarray(A.ACTION_VERB)
 _HOST = jnp.asarray(A.ACTION_HOST)
@@ -40,6 +42,7 @@ _PAIR_FROM = jnp.asarray(A.ACTION_PAIR_FROM)
 _DURATION = jnp.asarray(C.BLUE_DURATION)
 _SLEEP = jnp.asarray(A.SLEEP_INDEX)
 _AGENTS = jnp.arange(C.N_BLUE)
+assert C.BLUE_SUBNETS == C.RED_SUBNETS[1:]  # blue agent b defends red agent b + 1's zone (apply)
 
 
 def intake(blue: BlueState, actions, action_mask):
@@ -80,57 +83,66 @@ def apply(blue: BlueState, hosts: HostState, red: RedState, topo: Topology, exec
     allow_set = ((verb == C.B_ALLOW)[:, None, None] & pair).any(0)
     blocks = (blue.blocks | block_set) & ~allow_set
 
-    # Host actions: masks over host slots (each agent acts inside its own zone).
+    # Host actions. Each agent acts inside its own zone, so the (at most 5) targets are distinct:
+    # their rows are gathered once, updated and written back with one row scatter per array,
+    # and [H] masks are one-hot comparisons.
     H = C.N_HOSTS
     tgt = jnp.where(host >= 0, host, H)
+    on_tgt = jnp.arange(H)[None, :] == host[:, None]  # [B, H] (no row for host -1)
 
     def mask_of(v):
-        return jnp.zeros(H, bool).at[tgt].set(verb == v, mode="drop")
+        return (on_tgt & (verb == v)[:, None]).any(0)
 
-    restore, remove, decoy, analyse = (mask_of(v) for v in (C.B_RESTORE, C.B_REMOVE, C.B_DECOY, C.B_ANALYSE))
+    restore, analyse = mask_of(C.B_RESTORE), mask_of(C.B_ANALYSE)
+    is_restore, is_remove, deploy = verb == C.B_RESTORE, verb == C.B_REMOVE, verb == C.B_DECOY
     safe = jnp.maximum(host, 0)
-    had_red = any_red_on_host(red)[safe] & (host >= 0)
 
-    # Sessions on the (at most 5) targets, by comparison rather than a gather per session.
-    sess_host = red.sess_host[:, :, None]  # [R, S, 1]
-    on_restore = (sess_host == jnp.where(verb == C.B_RESTORE, host, -1)[None, None, :]).any(-1)
-    on_remove = (sess_host == jnp.where(verb == C.B_REMOVE, host, -1)[None, None, :]).any(-1)
-    listed = pids.test_bits(hosts.sus_pids, red.sess_host, red.sess_pid)
-    kill = on_restore | (on_remove & listed & ~red.sess_root)
-    red = delete_sessions(red, kill)
+    # Sessions on the targets: every red session lies in its own agent's zone (exploit shells in
+    # the attacker's zone, foreign shells and phishing footholds re-assigned to the zone's agent),
+    # and blue agent b defends exactly red agent b + 1's zone, so only that agent's sessions
+    # (a static slice of the table) can be on b's target: [B, S] instead of every session.
+    sess = red.sess[1:]  # [B, S]: red agent b + 1
+    alive = (sess & SESS_ALIVE) != 0
+    on = alive & ((sess & SESS_HOST_MASK) == host[:, None])  # host -1 matches nothing
+    had_red = on.any(1)
+    sus = hosts.sus_pids[safe]  # [B, W]: the target's suspicious-PID list
+    pid = (sess >> SESS_PID_SHIFT) & SESS_PID_MASK
+    listed = ((jnp.take_along_axis(sus, pid >> 5, axis=1) >> (pid & 31).astype(jnp.uint32)) & 1) == 1
+    kill = on & (is_restore[:, None] | (is_remove[:, None] & listed & ((sess & SESS_ROOT) == 0)))
+    red = delete_sessions(red, jnp.concatenate([jnp.zeros_like(kill[:1]), kill]))
     red_on_host = any_red_on_host(red)
-    red_left = red_on_host[safe] & (host >= 0)
+    left = on & ~kill
+    red_left = left.any(1)
 
     # Processes of decoys: Restore removes them all; Remove kills the listed ones (none is root's)
     # and restarts a killed service's process with a new PID, in increasing PID order.
-    is_remove = (verb == C.B_REMOVE)[:, None]
     dp = hosts.decoy_pids[safe]  # [B, W]
-    sus = hosts.sus_pids[safe]
-    dp = jnp.where((verb == C.B_RESTORE)[:, None], jnp.uint32(0), jnp.where(is_remove, dp & ~sus, dp))
+    dp = jnp.where(is_restore[:, None], jnp.uint32(0), jnp.where(is_remove[:, None], dp & ~sus, dp))
     svc_pid = hosts.decoy_svc_pid[safe]  # [B, 4]
-    svc_pid = jnp.where((verb == C.B_RESTORE)[:, None], -1, svc_pid)
-    restart = is_remove & (svc_pid >= 0) & pids.test_bits(hosts.sus_pids, safe[:, None], svc_pid)
-    decoy_pids = hosts.decoy_pids.at[jnp.where(host >= 0, host, H)].set(dp, mode="drop")
-    top = pids.live_top(red.sess_host, red.sess_alive, red.sess_pid, decoy_pids)[safe]  # after the kills
-    order = jnp.argsort(jnp.where(restart, svc_pid, pids.MAX_OFFSET + 1), axis=1)  # restarts first, by PID
-    rank = jnp.argsort(order, axis=1)
+    svc_pid = jnp.where(is_restore[:, None], -1, svc_pid)
+    restart = is_remove[:, None] & (svc_pid >= 0) & pids.row_test(sus, svc_pid)
+    red_top = jnp.where(left, pid, 0).max(1)
+    top = jnp.maximum(red_top, jnp.maximum(pids.highest(dp), 0))  # after the kills
+    # restart j comes before restart k iff its PID is lower (ties: kind order, a stable sort)
+    key = jnp.where(restart, svc_pid, pids.MAX_OFFSET + 1)
+    kinds = jnp.arange(4)
+    before = (key[:, :, None] < key[:, None, :]) | ((key[:, :, None] == key[:, None, :])
+                                                    & (kinds[:, None] <= kinds[None, :]))  # [B, j, k]
     inc = jnp.where(restart, pids.increment(u_pid[:, 1:]), 0)
-    inc_sorted = jnp.take_along_axis(inc, order, axis=1)
-    new_pid = top[:, None] + jnp.take_along_axis(jnp.cumsum(inc_sorted, axis=1), rank, axis=1)
+    new_pid = top[:, None] + jnp.where(before, inc[:, :, None], 0).sum(1)
     top = top + inc.sum(1)
-    deploy = verb == C.B_DECOY
     decoy_pid = top + pids.increment(u_pid[:, 0])
     over = ((restart & (new_pid > pids.MAX_OFFSET)).sum() + (deploy & (decoy_pid > pids.MAX_OFFSET)).sum())
     new_pid, decoy_pid = jnp.minimum(new_pid, pids.MAX_OFFSET), jnp.minimum(decoy_pid, pids.MAX_OFFSET)
     svc_pid = jnp.where(restart, new_pid, svc_pid)
     for k in range(4):  # at most 4 restarts per agent: one bit each
-        decoy_pids = pids.set_bits(decoy_pids, safe, new_pid[:, k], restart[:, k] & (host >= 0))
+        dp = pids.row_set(dp, new_pid[:, k], restart[:, k] & (host >= 0))
 
     snapshot = jnp.where(topo.base_services[safe], 100, -1).astype(jnp.int8)  # [B, 9]
-    svc = hosts.svc.at[jnp.where(verb == C.B_RESTORE, host, H)].set(snapshot, mode="drop")
+    svc_rows = jnp.where(is_restore[:, None], snapshot, hosts.svc[safe])
 
     # DeployDecoy: uniform among compatible kinds (Apache, Tomcat, Haraka, Vsftpd).
-    row = svc[safe] >= 0  # [B, 9]
+    row = svc_rows >= 0  # [B, 9]
     compatible = jnp.stack([
         ~(row[:, C.SVC_APACHE] | row[:, C.SVC_D_APACHE] | row[:, C.SVC_D_VSFTPD]),
         ~row[:, C.SVC_D_TOMCAT],
@@ -138,16 +150,17 @@ def apply(blue: BlueState, hosts: HostState, red: RedState, topo: Topology, exec
         jnp.ones(C.N_BLUE, bool),
     ], axis=1)
     kind, _ = choose_uniform(compatible, u)
-    dtgt = jnp.where(deploy, host, H)
-    svc = svc.at[dtgt, C.SVC_D_APACHE + kind].set(jnp.int8(100), mode="drop")
-    svc_pid = jnp.where(deploy[:, None] & (jnp.arange(4)[None, :] == kind[:, None]), decoy_pid[:, None], svc_pid)
-    decoy_pids = pids.set_bits(decoy_pids, safe, decoy_pid, deploy)
+    new_decoy = deploy[:, None] & (kinds[None, :] == kind[:, None])  # [B, 4]
+    svc_rows = svc_rows.at[:, C.SVC_D_APACHE:].set(jnp.where(new_decoy, jnp.int8(100), svc_rows[:, C.SVC_D_APACHE:]))
+    svc = hosts.svc.at[tgt].set(svc_rows, mode="drop")
+    svc_pid = jnp.where(new_decoy, decoy_pid[:, None], svc_pid)
+    dp = pids.row_set(dp, decoy_pid, deploy)
 
     hosts = hosts.replace(
         svc=svc,
         cmd_file=hosts.cmd_file & ~restore, esc_file=hosts.esc_file & ~restore,
-        decoy_pids=decoy_pids,
-        decoy_svc_pid=hosts.decoy_svc_pid.at[jnp.where(host >= 0, host, H)].set(svc_pid, mode="drop"),
+        decoy_pids=hosts.decoy_pids.at[tgt].set(dp, mode="drop"),
+        decoy_svc_pid=hosts.decoy_svc_pid.at[tgt].set(svc_pid, mode="drop"),
     )
     blue = blue.replace(
         blocks=blocks,

@@ -42,6 +42,15 @@ Documented choices where the original cannot be reproduced literally:
 * New red sessions of one step get their PIDs in the order phishing footholds, then exploit
   shells by attacking agent (the original creates footholds in the green phase and shells in the
   red phase, agent by agent); a RandomSelect Withdraw executed in the same step is applied first.
+
+Cost (issue 32): a step reads and writes only the masks of the hosts it touches -- the rows of
+blue's (at most 5, distinct) targets, gathered once and written back once, and the (at most 18)
+hosts of new processes -- never all 137 hosts'. A host's live top is taken from the sessions of
+the one red agent that can hold sessions there (every session lies in its own agent's zone:
+exploit shells in the attacker's, foreign shells and phishing footholds re-assigned to the zone's
+agent; blue agent b defends red agent b + 1's zone), a static slice or one row of the session
+table instead of a scatter of all 288 records. Exactly the same PIDs as the scatter forms
+(:func:`live_top`, :func:`sequential`, kept for tests and hand-built states).
 """
 from __future__ import annotations
 
@@ -86,11 +95,28 @@ def set_bits(masks, host, pid, on):
     return masks.at[jnp.where(new, h, C.N_HOSTS), word].add(flag, mode="drop")
 
 
+# Row forms: the few hosts a step touches (blue's targets) are gathered as rows ``uint32[..., W]``
+# once, updated there and written back with one row scatter (blue.apply), so no step works on all
+# 137 hosts' masks.
+def row_test(rows, pid):
+    """bool[..., K]: ``pid[..., K]`` is set in ``rows[..., W]`` (a one-hot select per word, no gather)."""
+    word, bit = _word_bit(pid)
+    sel = jnp.where(jnp.arange(N_WORDS) == word[..., None], rows[..., None, :], jnp.uint32(0)).max(-1)
+    return ((sel >> bit) & 1) == 1
+
+
+def row_set(rows, pid, on):
+    """``rows[..., W]`` with ``pid[...]`` set where ``on[...]``."""
+    word, bit = _word_bit(pid)
+    flag = jnp.where(on[..., None] & (jnp.arange(N_WORDS) == word[..., None]), (jnp.uint32(1) << bit)[..., None], jnp.uint32(0))
+    return rows | flag
+
+
 def highest(masks):
-    """int32[H]: the highest set offset of each host's mask, -1 if none."""
+    """int32[...]: the highest set offset of each mask ``uint32[..., W]``, -1 if none."""
     nonzero = masks != 0
     top_bit = 31 - lax.clz(masks).astype(jnp.int32)  # per word; -1 for an empty word
-    per_word = jnp.where(nonzero, jnp.arange(N_WORDS)[None, :] * 32 + top_bit, -1)
+    per_word = jnp.where(nonzero, jnp.arange(N_WORDS) * 32 + top_bit, -1)
     return per_word.max(-1)
 
 
@@ -101,7 +127,13 @@ def live_top(sess_host, sess_alive, sess_pid, decoy_pids):
 
 
 def sequential(top, host, mask, u):
-    """PIDs of creation requests ``[M]`` on ``host`` (in request order) above each host's ``top``.
+    """PIDs of creation requests ``[M]`` on ``host`` (in request order) above each host's ``top``
+    (int32[H]). Returns ``(pid[M], overflow_count)``."""
+    return sequential_at(top[jnp.clip(host, 0, C.N_HOSTS - 1)], host, mask, u)
+
+
+def sequential_at(top, host, mask, u):
+    """:func:`sequential` with ``top[M]`` the live top of each request's host.
 
     A request's PID is the host's top plus its own increment and the increments of the earlier
     masked requests on the same host. Returns ``(pid[M], overflow_count)``.
@@ -110,6 +142,6 @@ def sequential(top, host, mask, u):
     m = host.shape[0]
     earlier = jnp.arange(m)[None, :] <= jnp.arange(m)[:, None]  # [m, m']: m' <= m
     same = (host[:, None] == host[None, :]) & earlier
-    pid = top[jnp.clip(host, 0, C.N_HOSTS - 1)] + (same * inc[None, :]).sum(1)
+    pid = top + (same * inc[None, :]).sum(1)
     over = mask & (pid > MAX_OFFSET)
     return jnp.minimum(pid, MAX_OFFSET), over.sum().astype(jnp.int32)

@@ -96,7 +96,8 @@ from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import pids
 from acdzero_jax.envs.cc4.sampling import choose_uniform, choose_weighted, lowest_set_bit, pack_bits, first_set_index
 from acdzero_jax.envs.cc4.state import (
-    SESS_ALIVE, SESS_ROOT, CC4Config, HostState, RedState, Topology, pack_session,
+    SESS_ALIVE, SESS_HOST_MASK, SESS_PID_MASK, SESS_PID_SHIFT, SESS_ROOT, CC4Config, HostState, RedState, Topology,
+    pack_session,
 )
 
 _AGENTS = jnp.arange(C.N_RED)
@@ -161,9 +162,10 @@ def any_red_on_host(red: RedState) -> jnp.ndarray:
 
 def red_host_summary(red: RedState):
     """(user, root) bool[H]: hosts with an unprivileged / a privileged live red session."""
-    user = jnp.zeros(C.N_HOSTS, bool).at[red.sess_host].max(red.sess_alive & ~red.sess_root)
-    root = jnp.zeros(C.N_HOSTS, bool).at[red.sess_host].max(red.sess_alive & red.sess_root)
-    return user, root
+    # one scatter: counts of unprivileged sessions in bits 0-8, of privileged ones above (<= 288 each)
+    code = jnp.where(red.sess_alive, jnp.where(red.sess_root, 1 << 9, 1), 0)
+    count = jnp.zeros(C.N_HOSTS, jnp.int32).at[red.sess_host].add(code)
+    return (count & 511) > 0, (count >> 9) > 0
 
 
 def local_presence(red: RedState) -> jnp.ndarray:
@@ -485,9 +487,14 @@ def end_of_step(red: RedState, hosts: HostState, ex: RedExecution, topo: Topolog
     owner = jnp.maximum(_HOST_OWNER[ex.host], 0)
     zeros = jnp.zeros(C.N_RED, bool)
     # PIDs: footholds first, then the shells by attacking agent, each above the host's live top
-    top = pids.live_top(red.sess_host, red.sess_alive, red.sess_pid, hosts.decoy_pids)
-    pid, pid_over = pids.sequential(top, jnp.concatenate([p_host, ex.host]),
-                                    jnp.concatenate([p_mask, ex.new_shell]), u_pid)
+    # (every live session lies in its own agent's zone, so only the host's zone agent's sessions
+    # -- one row of the table per request -- can be on it)
+    req_host = jnp.concatenate([p_host, ex.host])
+    rows = red.sess[jnp.concatenate([p_agent, owner])]  # [18, S]
+    on = ((rows & SESS_ALIVE) != 0) & ((rows & SESS_HOST_MASK) == req_host[:, None])
+    red_top = jnp.where(on, (rows >> SESS_PID_SHIFT) & SESS_PID_MASK, 0).max(1)
+    top = jnp.maximum(red_top, jnp.maximum(pids.highest(hosts.decoy_pids[req_host]), 0))
+    pid, pid_over = pids.sequential_at(top, req_host, jnp.concatenate([p_mask, ex.new_shell]), u_pid)
     p_pid, shell_pid = pid[: p_host.shape[0]], pid[p_host.shape[0]:]
     red, overflow = allocate(
         red,

@@ -181,7 +181,8 @@ class RedState:
     host_state: chex.Array  # int32[R, L]: FSM state per reachable host (0 = unknown)
     known_subnets: chex.Array  # bool[R, 9]: DiscoverRemoteSystems targets
     known_ids: chex.Array  # bool[R, S]: source-session ids ever reported (never pruned)
-    sess: chex.Array  # int32[R, S]: packed session records, indexed by session id
+    sess: chex.Array  # int32[R, S]: packed session records, indexed by session id; a live session's
+    #                  host always lies in the agent's own zone (blue.apply and red.end_of_step rely on it)
     pm_used: chex.Array  # uint32[R]: bitmask of port-memory slots in use
     pm_birth: chex.Array  # int32[R, A]: step at which the slot's session was created
     pm_scan: chex.Array  # int16[R, A, L]: (scan step + 1) * 8 + decoy-port bits seen (0 = never)
