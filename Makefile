@@ -4,14 +4,16 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
-PRESET ?= demo
+PRESET ?= strong
 SEED   ?= 0
 OUT    ?= runs/$(PRESET)-seed$(SEED)
 # pytest worker processes for `make test` (pytest-xdist; 0 = one process). The suite is
 # compile-bound and XLA compiles a program on one core, so two workers keep both cores busy.
 TEST_WORKERS ?= 2
 
-.PHONY: venv train test test-slow test-parallel bench bench-full calibrate clean-venv
+# `make train`: the recipe (preset `strong`, 3M env-steps, its best snapshots within ~2 h on 2 cores);
+# `make demo`: the 5-minute look (preset `demo`).
+.PHONY: venv train demo test test-slow test-parallel bench bench-full bench-guard calibrate clean-venv
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,7 +24,10 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 train: $(STAMP)
-	$(PY) -m experiments.cc4_train --preset $(PRESET) --seed $(SEED) --out $(OUT)
+	$(PY) -m experiments.cc4_train --preset $(PRESET) --seed $(SEED) --snapshot-every 150 --out $(OUT)
+
+demo: $(STAMP)
+	$(PY) -m experiments.cc4_train --preset demo --seed $(SEED) --out runs/demo-seed$(SEED)
 
 test: $(STAMP)
 	PYTHONUNBUFFERED=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --durations=15
@@ -37,6 +42,14 @@ test-parallel: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m experiments.bench_env --batches 1 2048 --out results/bench_env_quick.json
 	$(PY) -m experiments.bench_agent --quick --out results/bench_agent_quick.json
+
+# the simulator's speed relative to a fixed reference workload, measured in one process, against the
+# committed ratio (results/bench_guard.json); fails if more than 15 % slower. Re-baseline after an
+# intended change: `$(PY) -m experiments.bench_guard --update`.
+# Pinned to one core where taskset exists (GUARD_PIN= to run unpinned).
+GUARD_PIN ?= $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
+bench-guard: $(STAMP)
+	$(GUARD_PIN) $(PY) -m experiments.bench_guard --out results/bench_guard_last.json
 
 bench-full: $(STAMP)
 	$(PY) -m experiments.bench_env --out results/bench_env.json

@@ -47,10 +47,11 @@ TRAIN_PRESETS["cpu-fast"] = dataclasses.replace(TRAIN_PRESETS["cpu"], n_epochs=1
 # the red-presence shaping potential (training only) for 10x the env-steps (~1 h on 2 cores alone;
 # the 30 % PPO warm-up is then 900k env-steps). Not yet at the issue's -400 target.
 TRAIN_PRESETS["cpu-long"] = dataclasses.replace(TRAIN_PRESETS["cpu"], red_shaping=1.0, total_env_steps=3_000_192)
-# "cpu-strong": `cpu-long` with the auxiliary red-presence loss (``red_probe_coef`` 1.0, training
-# only): the recipe of RESULTS.md's "An auxiliary red-presence loss" (-247, -276 and -283 on eval
-# seed 12345 for seeds 0, 1 and 2, the snapshot chosen on validation seeds within 2 h of training).
-TRAIN_PRESETS["cpu-strong"] = dataclasses.replace(TRAIN_PRESETS["cpu-long"], red_probe_coef=1.0)
+# "strong": the recipe (`make train`; called "cpu-strong" until 2026-12-20, its checkpoints
+# `results/checkpoints/cpu_long_probe-*`): `cpu-long` with the auxiliary red-presence loss
+# (``red_probe_coef`` 1.0, training only). -247, -276 and -283 on eval seed 12345 for seeds 0, 1
+# and 2, the snapshot chosen on validation seeds within 2 h of training (RESULTS.md).
+TRAIN_PRESETS["strong"] = dataclasses.replace(TRAIN_PRESETS["cpu-long"], red_probe_coef=1.0)
 
 
 def with_search_policy(cfg: TrainConfig, policy: str) -> TrainConfig:

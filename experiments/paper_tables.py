@@ -53,7 +53,8 @@ METRICS = [("clean_hosts", "clean hosts", ".3f"), ("non_escalated", "non-escalat
            ("impact_count", "impacts/ep", ".2f"), ("recovery_error", "recovery error %", ".1f")]
 REFERENCE_ROWS = [("sleep", "Sleep (reference policy)"),
                   ("blind_recover", "Blind Remove/Restore (reference floor: reads no alert)"),
-                  ("alert_restore", "Alert -> Restore heuristic (reference policy)")]
+                  ("alert_restore", "Alert -> Restore heuristic (reference policy)"),
+                  ("analyse_restore", "Analyse -> Restore loop (reference policy: the leaderboard's level)")]
 _RUN = re.compile(r"^(?P<group>.+)-s(?P<seed>\d+)$")
 
 
@@ -213,8 +214,9 @@ def main(argv=None):
             "+- std over seeds (over episodes when there is one seed, and for the reference policies, which "
             "are not trained). Metrics: mean over seeds. "
             f"Made by `python -m experiments.paper_tables --runs {runs}`.")
-    main_md, main_rows = table(MAIN_ROWS, found, paper=True, reference=collect_reference(Path(a.reference)))
-    abl_md, abl_rows = table(ABLATION_ROWS, found, paper=False)
+    reference = collect_reference(Path(a.reference))
+    main_md, main_rows = table(MAIN_ROWS, found, paper=True, reference=reference)
+    abl_md, abl_rows = table(ABLATION_ROWS, found, paper=False, reference=reference)
     (out / "table_main.md").write_text("# Main table\n\n" + note + " Paper figures are as reported in the paper, "
                                        "not measured here.\n\n" + main_md + "\n")
     (out / "table_ablation.md").write_text("# Ablations\n\n" + note + "\n\n" + abl_md + "\n")

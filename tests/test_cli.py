@@ -1,5 +1,6 @@
 """End-to-end entry points: train (smoke), exact resume, baselines -> eval, clear errors."""
 import json
+import numpy as np
 import shutil
 
 import pytest
@@ -312,3 +313,21 @@ def test_init_from_fine_tunes_from_another_runs_parameters(tmp_path, trained_bas
     assert "no policy.msgpack" in capsys.readouterr().err
     assert _train(out, "--init-from", str(src), "--resume") == 2
     assert "--init-from starts a new run" in capsys.readouterr().err
+
+
+def test_oracle_bound_cross_fits_the_best_candidate(tmp_path, trained_baseline):
+    """The oracle bound in miniature: the actor's top candidates at each idle agent's decision,
+    paired rollouts to the end in two sets; the gain is cross-fitted and the cost reported."""
+    from experiments import oracle_bound
+
+    # the best of one set scored on the other: 1.0 (in-sample best, optimistic: 3.0)
+    assert oracle_bound.cross_fit_gain(np.array([[0.0, 3.0, 1.0], [0.0, 1.0, 5.0]])) == (1.0, 3.0, 2)
+    run = trained_baseline("ppo_flat")
+    out = tmp_path / "ob.json"
+    assert oracle_bound.main(["--checkpoint", str(run), "--episodes", "2", "--starts", "490", "494",
+                              "--candidates", "2", "--rollouts", "2", "--agents", "0", "4", "--out", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert rep["decisions"] == len(rep["rows"]) >= 1 and rep["cost"]["env_steps"] > 0
+    assert all(len(r["candidates"]) == 2 and np.asarray(r["q"]).shape == (2, 3) for r in rep["rows"])
+    with pytest.raises(SystemExit):
+        oracle_bound.parse_args(["--checkpoint", str(run), "--seed", "12345", "--out", str(out)])

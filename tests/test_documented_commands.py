@@ -1,5 +1,5 @@
 """Every ``python -m experiments...`` command line in the documentation parses, and every training
-command gives a valid configuration (README.md, RESULTS.md, BENCHMARKS.md: code blocks and inline
+command gives a valid configuration (README.md, RESULTS.md, BENCHMARKS.md, docs/GUIDE.md: code blocks and inline
 code). Placeholders (``RUN_DIR``) stand as written and optional parts (``[--search]``) are kept,
 so the longest documented form is the one checked. Running them is ``test_cli.py``'s job (the
 main commands, in miniature); this catches a flag or a flag combination that the code no longer
@@ -16,7 +16,7 @@ import shutil
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DOCS = ("README.md", "RESULTS.md", "BENCHMARKS.md")
+DOCS = ("README.md", "RESULTS.md", "BENCHMARKS.md", "docs/GUIDE.md")
 _CMD = re.compile(r"python -m (experiments\.[a-z_0-9]+)((?:[ \t]+[^\s`#|&;]+)*)")
 
 
@@ -117,7 +117,7 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
 # (``pytest -m slow``), like the few modules whose smallest run takes minutes.
 _LINKED = ("checkpoints", "runs", "reference", "levers")
 _SLOW_MODULES = {"experiments.bench_agent", "experiments.red_teams", "experiments.search_advantage",
-                 "experiments.red_probe", "experiments.model_consistency"}
+                 "experiments.red_probe", "experiments.model_consistency", "experiments.oracle_bound"}
 
 
 def _opt(argv, flag, value):
@@ -136,9 +136,14 @@ def miniature(module, argv, run_dir):
     "" (runs anywhere), "cyborg", "multiprocess", "devices" (several XLA devices) or "slow"."""
     argv = [str(run_dir) if a in ("RUN_DIR", "RUN") else a for a in argv]
     name = module.split(".")[1]
-    if "--env" in argv and argv[argv.index("--env") + 1] == "cyborg" or name == "fidelity" \
+    if "--out" in argv:  # never write through a linked folder into the repository's committed results
+        out = argv[argv.index("--out") + 1]
+        parts = out.split("/")
+        if len(parts) > 2 and parts[0] == "results" and parts[1] in _LINKED:
+            argv = _opt(argv, "--out", "scratch/" + "/".join(parts[1:]))
+    if "--env" in argv and argv[argv.index("--env") + 1] == "cyborg" or name in ("fidelity", "run_submission") \
             or "--engine" in argv and argv[argv.index("--engine") + 1] == "cyborg":
-        needs = "cyborg"
+        needs = "cyborg"  # run_submission: a published entry's agents import CybORG
     elif "--coordinator" in argv:
         needs = "multiprocess"
     elif "--devices" in argv and argv[argv.index("--devices") + 1] not in ("1",):
@@ -170,12 +175,26 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(argv, "--root", "suite"), "--only", "acdzero-s0") + ["--smoke"]
     elif name == "search_advantage":
         argv = _opt(_opt(_opt(argv, "--episodes", 2), "--starts", 100), "--horizons", 2)
+    elif name == "oracle_bound":
+        argv = _opt(_opt(_opt(_opt(_opt(argv, "--episodes", 1), "--starts", 494), "--candidates", 2), "--rollouts", 1),
+                    "--agents", 0)
+    elif name == "compare_engines":  # the committed reports (read from the repository), a scratch output
+        for flag in ("--ours", "--cyborg"):
+            argv = _opt(argv, flag, os.path.join(ROOT, argv[argv.index(flag) + 1]))
+        argv = _opt(argv, "--out", "engines.md")
+    elif name == "run_submission":  # a published entry fetched outside the repository (ACDZERO_SUBMISSION)
+        argv = _opt(_opt(argv, "--submission", os.environ.get("ACDZERO_SUBMISSION", "no-submission")),
+                    "--episodes", 1)
+        if "--out" in argv:
+            argv = _opt(argv, "--out", "submission.json")
     elif name == "model_consistency":
         argv = _opt(argv, "--rollouts", 1)
     elif name == "red_probe":
         argv = _opt(_opt(_opt(argv, "--envs", 4), "--every", 200), "--steps", 5)
     elif name == "bench_env":
         argv = _opt(_opt(argv, "--batches", 1), "--env-steps", 2000)
+    elif name == "bench_guard":
+        argv = _opt(_opt(_opt(argv, "--batch", 8), "--steps", 4), "--rounds", 1)
     elif name == "bench_agent":
         argv = argv + ["--quick"]
     return argv, needs
@@ -223,6 +242,8 @@ def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monk
             import_cyborg()
         except CybORGUnavailable as e:
             pytest.skip(f"CybORG is not installed ({e})")
+        if module == "experiments.run_submission" and not os.path.exists(mini[mini.index("--submission") + 1]):
+            pytest.skip("set ACDZERO_SUBMISSION to a CC4 submission folder (its code is not in this repository)")
     monkeypatch.chdir(ws)
     from experiments import cc4_train
 

@@ -88,6 +88,56 @@ def test_play_submission_plays_the_official_protocol_and_rejects_bad_actions():
         SubmissionEnv("labels")
 
 
+class AnalyseThenRestore:
+    """The round-robin loop as a third party writes it against CybORG's interface: a state machine
+    over the fixed action space's labels and the raw observation's ``Files``, counting ticks itself."""
+
+    def __init__(self, episode_length: int):
+        self.episode_length, self.calls = episode_length, 0
+
+    def get_action(self, observation, action_space):
+        if self.calls % self.episode_length == 0:  # a new episode: the official loop calls once per step
+            self.i, self.state, self.wait = 0, "analyse", 0
+        self.calls += 1
+        space, raw = action_space
+        names = [str(a) for a in space["actions"]]
+        hosts = [n.split(" ")[1] for n in names if n.startswith("Analyse ")]
+        sleep = space["labels"].index("Sleep")
+        if self.state == "wait":  # Analyse takes 2 ticks
+            self.state = "check"
+            return sleep
+        if self.state == "check":
+            if raw.get(hosts[self.i], {}).get("Files"):
+                self.state, self.wait = "restoring", 5  # Restore takes 5 ticks: 4 Sleeps, then Analyse
+                return names.index(f"Restore {hosts[self.i]}")
+            self.i = (self.i + 1) % len(hosts)
+        elif self.state == "restoring":
+            self.wait -= 1
+            if self.wait:
+                return sleep
+            self.i = (self.i + 1) % len(hosts)
+        self.state = "wait"
+        return names.index(f"Analyse {hosts[self.i]}")
+
+
+def test_a_third_party_loop_through_the_adapter_plays_the_reference_policys_episodes():
+    """The same loop written twice -- ours on BlueObservation (policies.analyse_restore), a third
+    party's on the raw handing -- plays exactly the same episodes: the adapter hands an Analyse's
+    result at the step the original does, and play_submission uses cc4_eval's episode keys."""
+    import jax
+
+    from acdzero_jax.envs.cc4 import CC4Env, policies
+    from acdzero_jax.envs.cc4.rollout import policy_from_reference, run_episodes_chunked
+
+    cfg = CC4Config(steps=80)
+    ours = run_episodes_chunked(CC4Env(cfg), policy_from_reference(policies.analyse_restore), 5, 3, 2, log=None)
+    ours = np.concatenate([np.asarray(jax.device_get(c.rewards)) for c in ours])
+    agents = {a: AnalyseThenRestore(cfg.episode_length) for a in AGENTS}
+    theirs = play_submission(agents, 3, seed=5, log=None, config=cfg, batch=2)
+    np.testing.assert_array_equal(np.stack([r["rewards"] for r in theirs]), ours)
+    assert sum(int(r["extras"].restore_cost.sum() != 0) for r in theirs) >= 1  # some Restore happened
+
+
 @pytest.mark.cyborg
 def test_the_published_entry_runs_unmodified_on_the_simulator(tmp_path):
     """``ACDZERO_SUBMISSION``: a published CC4 submission folder (e.g. PUNCH-Cyber/cage-4-submissions'

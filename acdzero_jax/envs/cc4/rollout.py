@@ -111,7 +111,7 @@ def run_episodes(env: CC4Env, act: ActFn, key: jax.Array, n_episodes: int,
         return rewards, rb, eb, rc, collected
 
     rewards, rb, eb, rc, collected = jax.vmap(one)(jax.random.split(key, n_episodes))
-    return EpisodeResults(rewards=rewards, score=episode_score(rewards), reward_breakdown=rb, event_breakdown=eb,
+    return EpisodeResults(rewards=rewards, score=episode_score(rewards, env.config.steps - 2), reward_breakdown=rb, event_breakdown=eb,
                           restore_cost=rc, collected=collected)
 
 

@@ -155,21 +155,26 @@ class SubmissionEnv:
 
 
 def play_submission(agents: dict, episodes: int, seed: int, handing: str = "raw", log=print,
-                    config: CC4Config | None = None) -> list[dict]:
+                    config: CC4Config | None = None, batch: int = 50) -> list[dict]:
     """The official protocol on the simulator with a submission's ``agents``; per episode its score
-    and the per-step ``StepInfo`` (for reports). Episode ``n`` is reset from ``fold_in(key(seed), n)``."""
+    and the per-step ``StepInfo`` (for reports). The episodes and every step's environment key are
+    those of ``rollout.run_episodes_chunked(..., seed, episodes, batch)`` (``cc4_eval``'s), so a
+    submission and a policy of ours that act alike play the very same episodes."""
     import time
 
     env = SubmissionEnv(handing, seed, config)
-    base = jax.random.key(seed)
+    T = env.env.config.episode_length
+    keys = []
+    for k in jax.random.split(jax.random.key(seed), (episodes + batch - 1) // batch):
+        keys += list(jax.random.split(k, min(batch, episodes - len(keys))))
     results = []
-    for ep in range(episodes):
+    for ep, key in enumerate(keys):
         t0 = time.time()
-        k_reset, k_run = jax.random.split(jax.random.fold_in(base, ep))
+        k_reset, k_run = jax.random.split(key)
         obs = env.reset(k_reset)
-        for k in jax.random.split(k_run, env.env.config.episode_length):
+        for k in jax.random.split(k_run, T):
             actions = {a: agents[a].get_action(obs[a], env.action_space(a)) for a in AGENTS if a in agents}
-            obs, _, done = env.step(actions, k)
+            obs, _, done = env.step(actions, jax.random.split(k)[1])  # (policy key, environment key)
             if done:
                 break
         extras = jax.tree.map(lambda *x: np.stack(x), *env.extras)
