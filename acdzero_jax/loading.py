@@ -192,7 +192,7 @@ def load_and_evaluate(args):
     """``(report, info, title)`` of ``args``' policy on its engine, or ``None`` after printing a
     clear error (a bad checkpoint, a wrong flag combination, CybORG missing)."""
     from acdzero_jax.checkpoint import CheckpointError
-    from acdzero_jax.envs.cyborg.bridge import CybORGUnavailable
+    from acdzero_jax.envs.cyborg_bridge import CybORGUnavailable
     from acdzero_jax.runtime import enable_compilation_cache
 
     enable_compilation_cache()

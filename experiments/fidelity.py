@@ -39,7 +39,7 @@ def main(argv=None):
                    help="continue the CybORG episodes recorded in OUT's .episodes.jsonl (exactly as uninterrupted)")
     a = p.parse_args(argv)
 
-    from acdzero_jax.envs.cyborg.bridge import CybORGUnavailable, import_cyborg
+    from acdzero_jax.envs.cyborg_bridge import CybORGUnavailable, import_cyborg
     from acdzero_jax.evaluation.cyborg import run_cyborg_episodes
     from acdzero_jax.runtime import enable_compilation_cache
 

@@ -77,7 +77,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error("--episodes must be >= 1")
-    from acdzero_jax.envs.cyborg.bridge import CybORGUnavailable
+    from acdzero_jax.envs.cyborg_bridge import CybORGUnavailable
     from acdzero_jax.evaluation.protocol import breakdown_dict, score_stats
 
     t0 = time.time()

@@ -5,7 +5,7 @@
 Needs ``acdzero_jax`` importable in the CybORG environment (``pip install -e /path/to/acdzero-jax``).
 The policy is loaded by relative path from ``policy/`` next to this file (built with
 ``python -m experiments.build_submission --checkpoint RUN_DIR``). The wrapper turns CybORG's
-observations into the blue team's view (``acdzero_jax.envs.cyborg.bridge``); each agent acts on
+observations into the blue team's view (``acdzero_jax.envs.cyborg_bridge``); each agent acts on
 its own graph/flat observation, and the 8-bit messages follow the agents' summary protocol.
 """
 from __future__ import annotations
@@ -76,7 +76,7 @@ class ACDZeroWrapper(EnterpriseMAE):
     """EnterpriseMAE whose observations carry the blue team's view for our agents."""
 
     def reset(self, *args, **kwargs):
-        from acdzero_jax.envs.cyborg.bridge import CybORGBlueView
+        from acdzero_jax.envs.cyborg_bridge import CybORGBlueView
 
         obs, info = super().reset(*args, **kwargs)
         self._view = CybORGBlueView(self)
@@ -84,7 +84,7 @@ class ACDZeroWrapper(EnterpriseMAE):
 
     def step(self, action_dict=None, messages=None):
         from acdzero_jax.agent.agents import summary_messages
-        from acdzero_jax.envs.cyborg.bridge import AGENTS
+        from acdzero_jax.envs.cyborg_bridge import AGENTS
         from acdzero_jax.envs.cc4 import actions as A
 
         flat = np.array([action_dict.get(a, A.SLEEP_INDEX[i]) for i, a in enumerate(AGENTS)])

@@ -6,7 +6,7 @@ import builtins
 import numpy as np
 import pytest
 
-from acdzero_jax.envs.cyborg import bridge
+from acdzero_jax.envs import cyborg_bridge as bridge
 from acdzero_jax.evaluation import cyborg as cyborg_eval
 
 

@@ -236,7 +236,7 @@ def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monk
     ws, tiny = workspace
     mini, needs = miniature(module, argv, tiny)
     if needs == "cyborg":
-        from acdzero_jax.envs.cyborg.bridge import CybORGUnavailable, import_cyborg
+        from acdzero_jax.envs.cyborg_bridge import CybORGUnavailable, import_cyborg
 
         try:
             import_cyborg()

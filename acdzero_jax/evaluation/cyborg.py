@@ -1,6 +1,6 @@
 """The official evaluation loop on the original CybORG and its report metrics.
 
-The agents act on what :class:`~acdzero_jax.envs.cyborg.bridge.CybORGBlueView` makes of the blue
+The agents act on what :class:`~acdzero_jax.envs.cyborg_bridge.CybORGBlueView` makes of the blue
 agents' observations; everything here that reads the engine's state (red presence, stopped OT
 services, the topology, the reward breakdown) is for reports only and never reaches a policy.
 """
@@ -13,7 +13,7 @@ import numpy as np
 
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
-from acdzero_jax.envs.cyborg.bridge import AGENTS, RED_AGENTS, CybORGBlueView, import_cyborg, name_of, make_cyborg_env
+from acdzero_jax.envs.cyborg_bridge import AGENTS, RED_AGENTS, CybORGBlueView, import_cyborg, name_of, make_cyborg_env
 from acdzero_jax.evaluation.protocol import DEFENDED, breakdown_dict, compromise_intervals, score_stats
 
 

@@ -1,1 +1,0 @@
-"""The original CybORG CC4 as an engine: the blue agents' view of it and its action intake (``bridge``)."""
