@@ -30,13 +30,14 @@ class CheckpointError(RuntimeError):
     pass
 
 
-def obs_version(representation: str) -> dict:
-    """``{"observation": kind, "obs_version": n}`` of the observation a network reads."""
-    from acdzero_jax.envs.cc4 import obs_flat, obs_graph
+def obs_version(net) -> dict:
+    """``{"observation": kind, "obs_version": n}`` of the observation a network reads (``net``: its
+    ``NetworkConfig``, or "mlp" for DQN's Q-network)."""
+    from acdzero_jax.envs.cc4 import obs_flat
 
-    if representation == "mlp":
+    if net == "mlp" or net.representation == "mlp":
         return {"observation": "flat", "obs_version": obs_flat.OBS_VERSION}
-    return {"observation": "graph", "obs_version": obs_graph.OBS_VERSION}
+    return {"observation": "graph", "obs_version": net.obs_version}
 
 
 def _check_obs(where, saved: dict, expect: dict | None):
@@ -45,8 +46,8 @@ def _check_obs(where, saved: dict, expect: dict | None):
     got = saved.get("obs_version", 1)
     if got != expect["obs_version"]:
         raise CheckpointError(
-            f"{where}: made for {expect['observation']} observation version {got}, but this code builds version "
-            f"{expect['obs_version']} (acdzero_jax/envs/cc4/obs_{expect['observation']}.py, OBS_VERSION); the network "
+            f"{where}: made for {expect['observation']} observation version {got}, but its network config reads "
+            f"version {expect['obs_version']} (acdzero_jax/envs/cc4/obs_{expect['observation']}.py, OBS_VERSION); the network "
             f"was trained on other inputs -- retrain it, or evaluate it with the code version that made it")
 
 

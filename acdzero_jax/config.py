@@ -131,7 +131,7 @@ def from_dict(d: dict) -> TrainConfig:
         raise ValueError(f"config has unknown keys {sorted(unknown)}")
     from acdzero_jax.training.dqn import DQNConfig
 
-    net = NetworkConfig(**d.pop("net", {}))
+    net = NetworkConfig(**{"obs_version": 2, **d.pop("net", {})})  # saved before the field: version 2
     search = SearchConfig(**d.pop("search", {}))
     dqn = DQNConfig(**d.pop("dqn", {}))
     return TrainConfig(net=net, search=search, dqn=dqn, **d)

@@ -108,7 +108,7 @@ def _load_agents(run_dir, cfg):
 
     nets = make_networks(cfg.net)
     tmpl = jax.vmap(nets.init)(jax.random.split(jax.random.key(0), 5))
-    params, info = ckpt.load_policy(run_dir, tmpl, expect={"algo": cfg.algo}, obs=ckpt.obs_version(cfg.net.representation))
+    params, info = ckpt.load_policy(run_dir, tmpl, expect={"algo": cfg.algo}, obs=ckpt.obs_version(cfg.net))
     return ACDZeroAgents(nets, cfg.search, messages=cfg.messages), params, info
 
 

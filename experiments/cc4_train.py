@@ -229,7 +229,7 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     from acdzero_jax.training.ppo import barrier, gather, jit_sharded, place
 
     init_j, update_j, shardings = jit_sharded(init, update, cfg.n_envs, cfg.devices)
-    run_obs = ckpt.obs_version("mlp" if cfg.algo == "dqn_flat" else cfg.net.representation)
+    run_obs = ckpt.obs_version("mlp" if cfg.algo == "dqn_flat" else cfg.net)
     seed = meta_cfg["seed"]
     runner = init_j(jax.random.key(seed))
     episodes_total, start = 0, 0

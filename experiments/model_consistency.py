@@ -60,7 +60,7 @@ def model_diagnostics(nets, cfg, params, agent, mb, key):
     from acdzero_jax.envs.cc4 import obs_graph as G
     from acdzero_jax.training.ppo import cosine_distance, host_nodes, lookup_samples, red_probe_loss
 
-    views = jax.vmap(lambda o: G.agent_graph(o, agent))(mb.obs)
+    views = jax.vmap(lambda o: G.agent_graph(o, agent, nets.obs_version))(mb.obs)
     root = jax.vmap(nets.represent, in_axes=(None, 0))(params, views)
     _, v_root = jax.vmap(nets.predict, in_axes=(None, 0, 0))(params, root.latent, root.keys)
     dyn = jax.vmap(nets.dynamics, in_axes=(None, 0, 0, 0))
@@ -181,7 +181,8 @@ def main(argv=None):
     @jax.jit
     def diag(params, batch, key):
         mb = flat(batch)
-        axes = type(mb)(obs=None, **{f: 0 for f in mb._fields if f not in ("obs", "distill_scale")}, distill_scale=None)
+        axes = type(mb)(obs=None, **{f: 0 for f in mb._fields if f not in ("obs", "distill_scale", "teacher_scale")},
+                    distill_scale=None, teacher_scale=None)
         f = lambda p, a, m, k: model_diagnostics(nets, cfg, p, a, m, k)  # noqa: E731
         return jax.vmap(f, in_axes=(0, 0, axes, 0))(params, jnp.arange(5), mb, jax.random.split(key, 5))
 

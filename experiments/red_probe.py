@@ -194,7 +194,7 @@ def main(argv=None):
         cfg, _ = load_run_config(args.checkpoint)
         tnets = make_networks(cfg.net)
         tmpl = jax.vmap(tnets.init)(jax.random.split(jax.random.key(0), C.N_BLUE))
-        trained, _ = ckpt.load_policy(args.checkpoint, tmpl, obs=ckpt.obs_version(cfg.net.representation))
+        trained, _ = ckpt.load_policy(args.checkpoint, tmpl, obs=ckpt.obs_version(cfg.net))
         for name, g in inputs.items():
             def agent_keys(hp, graph):
                 return tnets.represent(hp, graph).keys[: G.N_HOST]

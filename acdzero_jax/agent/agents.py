@@ -138,7 +138,7 @@ class ACDZeroAgents:
     def views(self, obs: BlueObservation):
         """Per-agent observations ``[B, 5, ...]``, valid masks ``[B, 5, A]`` and decision flags."""
         if self.networks.observation == "graph":
-            views = jax.vmap(G.graph_observation)(obs)
+            views = jax.vmap(lambda o: G.graph_observation(o, self.networks.obs_version))(obs)
         else:
             views = jax.vmap(flat_observation)(obs).astype(jnp.float32)
         return views, jax.vmap(G.graph_action_mask)(obs), ~obs.busy

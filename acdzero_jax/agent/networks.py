@@ -82,8 +82,12 @@ class NetworkConfig:
     # so the latent unroll can be trained to predict which hosts hold red after the actions taken
     # (``TrainConfig.red_probe_unroll``, which turns it on)
     host_head_latent: bool = False
+    # the graph observation version the network reads (obs_graph.OBS_VERSIONS; configs saved
+    # before this field existed read version 2, ``config.from_dict``)
+    obs_version: int = G.OBS_VERSION
 
     def __post_init__(self):
+        G.check_version(self.obs_version)
         if self.host_head_latent and not self.host_head:
             raise ValueError("NetworkConfig.host_head_latent needs host_head")
         if self.host_head and self.representation == "mlp":
@@ -123,6 +127,7 @@ class AgentNetworks:
     # (``agent.map_agents``). False for a fork's network unless it declares so.
     compact_graphs: bool = False
     host_head: Callable[[Params, jax.Array, jax.Array], jax.Array] | None = None
+    obs_version: int = G.OBS_VERSION  # the graph observation version ``represent`` reads (obs_graph)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -509,19 +514,21 @@ def make_networks(cfg: NetworkConfig) -> AgentNetworks:
         dynamics=lambda p, latent, keys, a: net.apply(p, latent, keys, a, method=ACDZeroNet.dynamics),
         config=cfg,
         compact_graphs=kind == "graph" and cfg.compact_graphs,
+        obs_version=cfg.obs_version,
         host_head=(lambda p, keys, latent: net.apply(p, keys, latent, method=ACDZeroNet.host_heads))
         if cfg.host_head else None,
     )
 
 
-def agent_observations(obs, kind: str):
-    """Per-agent observations ``[5, ...]`` of the requested kind from a BlueObservation."""
+def agent_observations(obs, kind: str, version: int = G.OBS_VERSION):
+    """Per-agent observations ``[5, ...]`` of the requested kind from a BlueObservation (graphs in
+    observation ``version``)."""
     from acdzero_jax.envs.cc4.obs_flat import flat_observation
 
     if kind == "flat":
         return flat_observation(obs).astype(jnp.float32)
     if kind == "graph":
-        return G.graph_observation(obs)
+        return G.graph_observation(obs, version)
     raise ValueError(f"unknown observation kind {kind!r} (expected 'graph' or 'flat')")
 
 

@@ -105,6 +105,7 @@ class CybORGBlueView:
         self.remaining = np.zeros(C.N_BLUE, np.int32)
         self.found = np.zeros((C.N_HOSTS, 2), bool)
         self.analysed = np.zeros(C.N_HOSTS, bool)
+        self.last_analysed = np.full(C.N_HOSTS, -1, np.int32)
         self.last = np.full((2, C.N_HOSTS), -1, np.int32)
         self.messages = np.zeros((C.N_BLUE, C.MESSAGE_BITS), bool)
         self.decoys = np.zeros((C.N_HOSTS, 4), bool)
@@ -143,6 +144,7 @@ class CybORGBlueView:
                 names = {name_of(f.get("File Name")) for f in entry.get("Files", [])}
                 self.found[host] = ("cmd.sh" in names, "escalate.sh" in names)
                 self.analysed[host] = True
+                self.last_analysed[host] = self.t - 1  # the step it executed in
             elif verb == C.B_DECOY:  # a success returns the decoy's new process and its service name
                 for proc in entry.get("Processes", []):
                     k = DECOY_BY_NAME.get(name_of(proc.get("service_name")))
@@ -151,6 +153,7 @@ class CybORGBlueView:
             elif verb == C.B_RESTORE:  # the host is back to its snapshot: no files, no decoys
                 self.found[host] = False
                 self.analysed[host] = False
+                self.last_analysed[host] = -1
                 self.decoys[host] = False
                 self.last[:, host] = -1
         self._parse(obs)
@@ -189,4 +192,5 @@ class CybORGBlueView:
             host_exists=jnp.asarray(self.host_exists),
             decoys=jnp.asarray(self.decoys), found_cmd=jnp.asarray(self.found[:, 0]),
             found_esc=jnp.asarray(self.found[:, 1]), analysed=jnp.asarray(self.analysed),
+            last_analysed=jnp.asarray(self.last_analysed, jnp.int32),
             last_proc=jnp.asarray(self.last[0]), last_net=jnp.asarray(self.last[1]))

@@ -46,6 +46,7 @@ from acdzero_jax.envs.cc4 import CC4Config, CC4Env
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import obs_graph as G
 from acdzero_jax.envs.cc4.obs_flat import flat_observation
+from acdzero_jax.envs.cc4.policies import analyse_restore_target
 from acdzero_jax.envs.cc4.state import BlueObservation, red_team_mixture
 from acdzero_jax.envs.cc4.wrappers import VecCC4
 from acdzero_jax.agent.networks import NETWORK_PRESETS, AgentNetworks, NetworkConfig, make_networks
@@ -111,6 +112,14 @@ class TrainConfig:
     # (a Restore or Remove that clears a host is then visible to the search's value). Weighted as
     # the root term, averaged over the K steps. Training only, like the root term.
     red_probe_unroll: bool = False
+    # Teacher distillation (the paper's proposed next step, "pre-trained policies ... as priors"):
+    # ``teacher_coef`` x KL(teacher || pi_theta) at the actor's decision points, on the states the
+    # actor visits (DAgger-style), where the teacher is ``policies.analyse_restore_target`` (the
+    # Analyse -> Restore loop in a permutation-invariant form, read from blue's view only). Its
+    # weight falls linearly to 0 over the first ``teacher_anneal`` of the updates, so PPO and the
+    # search then improve past the teacher rather than copy it. 0 = off.
+    teacher_coef: float = 0.0
+    teacher_anneal: float = 0.5
     # Self-supervised consistency of the learned model (EfficientZero, Ye et al. 2021, without its
     # projection heads, so the ``AgentNetworks`` contract is unchanged): along the latent unroll,
     # the dynamics' latent after chain decision k's action is pulled towards the encoding ``h`` of
@@ -201,6 +210,11 @@ class TrainConfig:
                              f"searches (algo 'acdzero' without no_mcts; got {self.algo!r} {self.ablate!r})")
         if self.lr_schedule not in ("constant", "linear"):
             raise ValueError(f"TrainConfig.lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
+        if self.teacher_coef < 0.0 or not 0.0 < self.teacher_anneal <= 1.0:
+            raise ValueError(f"TrainConfig.teacher_coef must be >= 0 and teacher_anneal in (0, 1], got "
+                             f"{self.teacher_coef}, {self.teacher_anneal}")
+        if self.teacher_coef and self.algo == "dqn_flat":
+            raise ValueError("teacher_coef distils into an actor: it needs an actor-critic algo, not dqn_flat")
         if self.value_loss not in ("huber", "mse"):
             raise ValueError(f"TrainConfig.value_loss must be 'huber' or 'mse', got {self.value_loss!r}")
 
@@ -276,6 +290,7 @@ class Batch(NamedTuple):
     unroll_next: jax.Array  # int32[K, ...]: ``sample_id`` of chain decision k + 1 (none: >= T * E)
     sample_id: jax.Array  # int32: the sample's index ``t * E + e`` in its rollout (consistency targets)
     distill_scale: jax.Array  # f32[]: warm-up ramp of the distillation weight
+    teacher_scale: jax.Array  # f32[]: annealed weight of the teacher term (1 -> 0; TrainConfig.teacher_anneal)
 
 
 PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target", "red_label", "sample_id")
@@ -284,7 +299,7 @@ UNROLL_FIELDS = ("unroll_action", "unroll_reward", "unroll_value", "unroll_valid
 
 def map_batch(b: Batch, obs=None, per_agent=None, unroll=None) -> Batch:
     """``b`` with ``obs`` (applied to every observation leaf), ``per_agent`` and ``unroll`` (applied
-    to those fields) mapped; ``None`` leaves a group unchanged. ``distill_scale`` is never mapped."""
+    to those fields) mapped; ``None`` leaves a group unchanged. ``distill_scale`` and ``teacher_scale`` are never mapped."""
     rep = {}
     if obs is not None:
         rep["obs"] = jax.tree.map(obs, b.obs)
@@ -480,6 +495,20 @@ def cosine_distance(x, y, eps: float = 1e-6):
     return 1.0 - (norm(x) * norm(y)).sum(-1)
 
 
+_GRAPH_TO_FLAT = jnp.asarray(np.maximum(G.GRAPH_TO_FLAT, 0))
+_GRAPH_HAS_FLAT = jnp.asarray(G.GRAPH_TO_FLAT >= 0)
+
+
+def teacher_target(obs, agent):
+    """f32[M, 242]: ``policies.analyse_restore_target`` of ``agent`` on observations ``[M]``, in the
+    graph action layout (the teacher of ``TrainConfig.teacher_coef``)."""
+    def one(o):
+        flat = analyse_restore_target(o, o.action_mask)[agent]  # [A_flat]
+        return jnp.where(_GRAPH_HAS_FLAT[agent], flat[_GRAPH_TO_FLAT[agent]], 0.0)
+
+    return jax.vmap(one)(obs)
+
+
 def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
     """``loss_fn(params, agent, mb) -> (loss, info)`` for one agent (vmapped by the update).
 
@@ -490,7 +519,7 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
 
     def view(obs, agent):
         if nets.observation == "graph":
-            graph = G.agent_graph(obs, agent)
+            graph = G.agent_graph(obs, agent, nets.obs_version)
             return G.compact_graph(graph) if compact else graph
         return flat_observation(obs)[agent].astype(jnp.float32)
 
@@ -544,6 +573,10 @@ def make_loss_fn(cfg: TrainConfig, nets: AgentNetworks, compact: bool = False):
         if cfg.consistency_coef:
             loss = loss + cfg.consistency_coef * l_c / K
             info.update(loss=loss, consistency=l_c / K, consistency_coverage=n_c / jnp.maximum(n_c_all, 1.0))
+        if cfg.teacher_coef:
+            l_teacher = distill_kl(teacher_target(obs, agent), logp_all, w)
+            loss = loss + mb.teacher_scale * cfg.teacher_coef * l_teacher
+            info.update(loss=loss, kl_teacher=l_teacher)
         if cfg.red_probe_coef:
             l_probe, acc = red_probe_loss(head(params, root.keys, root.latent), mb.red_label, host_nodes(obs, agent), w)
             loss = loss + cfg.red_probe_coef * (l_probe + l_pu)
@@ -594,6 +627,10 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
                            update=jnp.int32(0), env_steps=jnp.int32(0), ep_score=jnp.zeros(E))
 
     warm = max(1, int(cfg.warmup * cfg.n_updates))
+    teacher_updates = max(1.0, cfg.teacher_anneal * cfg.n_updates)
+
+    def teacher_scale(update):
+        return jnp.maximum(0.0, 1.0 - update.astype(jnp.float32) / teacher_updates)
 
     def search_full_frac(decision):
         """Fraction of steps (``decision`` [T, E, 5]) that searched every environment because some
@@ -642,7 +679,7 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
         """Per-agent gradients and infos (leading agent axis) of ``loss_fn`` on a minibatch whose
         observations are shared by the agents (``[M]``) or their own (``[5, M]``)."""
         batch_axes = Batch(obs=None if shared_obs else 0, **{f: 0 for f in PER_AGENT_FIELDS + UNROLL_FIELDS},
-                           distill_scale=None)
+                           distill_scale=None, teacher_scale=None)
         agents = jnp.arange(C.N_BLUE)
         grad = lambda f: jax.vmap(jax.grad(f, has_aux=True), in_axes=(0, 0, batch_axes))  # noqa: E731
         if not split:
@@ -725,7 +762,8 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
                       red_label=pa(red_labels(traj.host_red)),
                       sample_id=pa(sid(t_now)), unroll_action=pk(chain.action), unroll_reward=pk(chain.reward),
                       unroll_value=pk(chain.value), unroll_valid=pk(chain.valid),
-                      unroll_next=pk(sid(chain.next_t)), distill_scale=ramp)
+                      unroll_next=pk(sid(chain.next_t)), distill_scale=ramp,
+                      teacher_scale=teacher_scale(runner.update))
         stats = {"episodes": n_done, "score_sum": score_sum, "decisions": dec.sum(), "decision_frac": w.mean(),
                  "deferred_frac": traj.deferred.mean(),
                  "search_full_frac": search_full_frac(dec),

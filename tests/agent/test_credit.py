@@ -158,3 +158,51 @@ def test_blinding_removes_every_alert_and_nothing_else(random_play):
     # the alert heuristic runs through the reference-policy adapter (one action per agent)
     ref = policy_from_reference(policies.alert_restore)
     chex.assert_shape(ref(obs, jax.random.key(0))[0], (5,))
+
+
+def test_last_analysed_records_the_step_of_each_analyse_and_a_restore_clears_it():
+    env = CC4Env()
+    state, ts = env.reset(jax.random.key(0))
+    obs = ts.observation
+    h = int(np.where((C.HOST_BLUE == 1) & np.asarray(obs.host_exists))[0][2])
+    sleep = jnp.asarray(A.SLEEP_INDEX)
+    step = jax.jit(lambda s, a, k: env.step(s, a, jnp.zeros((5, 8), bool), k))
+    assert (np.asarray(obs.last_analysed) == -1).all()
+    analyse = sleep.at[1].set(A.action_index(1, C.B_ANALYSE, slot=h))
+    for t in range(2):  # Analyse takes 2 ticks: it executes in step 1
+        state, ts = step(state, analyse if t == 0 else sleep, jax.random.key(t))
+    assert int(ts.observation.last_analysed[h]) == 1 and bool(ts.observation.analysed[h])
+    assert (np.delete(np.asarray(ts.observation.last_analysed), h) == -1).all()
+    restore = sleep.at[1].set(A.action_index(1, C.B_RESTORE, slot=h))
+    for t in range(5):
+        state, ts = step(state, restore if t == 0 else sleep, jax.random.key(10 + t))
+    assert int(ts.observation.last_analysed[h]) == -1 and not bool(ts.observation.analysed[h])
+
+
+def test_analyse_oldest_restore_is_analyse_restore_without_the_hosts_order():
+    env = CC4Env()
+    _, ts = env.reset(jax.random.key(0))
+    obs = ts.observation
+    mine = np.where((C.HOST_BLUE == 1) & np.asarray(obs.host_exists))[0]
+    target = jax.jit(policies.analyse_restore_target)
+    analyse = lambda h: A.action_index(1, C.B_ANALYSE, slot=int(h))  # noqa: E731
+    # nothing analysed yet: uniform over the agent's Analyses
+    p = np.asarray(target(obs, obs.action_mask))
+    np.testing.assert_allclose(p.sum(-1), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(p[1, [analyse(h) for h in mine]], 1.0 / len(mine), rtol=1e-6)
+    # every host analysed once: the one analysed longest ago (ties: all of them)
+    last = obs.last_analysed.at[mine].set(jnp.arange(len(mine)) + 10).at[mine[5]].set(3).at[mine[7]].set(3)
+    o = obs.replace(t=jnp.int32(40), last_analysed=last, analysed=obs.analysed.at[mine].set(True))
+    p = np.asarray(target(o, o.action_mask))
+    assert set(np.nonzero(p[1])[0]) == {analyse(mine[5]), analyse(mine[7])}
+    # a host whose last Analyse found malware is Restored, as analyse_restore does
+    found = o.replace(found_cmd=o.found_cmd.at[mine[2]].set(True))
+    restore = A.action_index(1, C.B_RESTORE, slot=int(mine[2]))
+    assert np.nonzero(np.asarray(target(found, found.action_mask))[1])[0].tolist() == [restore]
+    assert int(policies.analyse_restore(found, found.action_mask, None)[1]) == restore
+    assert int(policies.analyse_oldest_restore(found, found.action_mask, jax.random.key(0))[1]) == restore
+    # a busy agent Sleeps; it reads no alert
+    busy = found.replace(busy=found.busy.at[1].set(True))
+    assert int(policies.analyse_oldest_restore(busy, busy.action_mask, jax.random.key(0))[1]) == A.SLEEP_INDEX[1]
+    np.testing.assert_array_equal(target(found, found.action_mask),
+                                  target(blind_observation(found), found.action_mask))

@@ -105,8 +105,8 @@ def test_a_policy_made_for_another_observation_is_refused(tmp_path):
     params = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), params)
     (tmp_path / "config.json").write_text(json.dumps({"train": to_dict(cfg)}))
     info = {"algo": cfg.algo, "train": to_dict(cfg)}
-    ckpt.save_policy(tmp_path, params, {**info, **ckpt.obs_version("gnn")})
+    ckpt.save_policy(tmp_path, params, {**info, **ckpt.obs_version(cfg.net)})
     load_act(tmp_path)  # the current observation loads
     ckpt.save_policy(tmp_path, params, info)  # no obs_version: made before it existed (version 1)
-    with pytest.raises(ckpt.CheckpointError, match="graph observation version 1.*builds version 2"):
+    with pytest.raises(ckpt.CheckpointError, match="graph observation version 1.*reads version 3"):
         load_act(tmp_path)

@@ -376,3 +376,28 @@ def test_value_target_search_changes_only_the_value_targets():
         TrainConfig(ablate="no_mcts", value_target="search")
     with pytest.raises(ValueError, match="value_target"):
         TrainConfig(value_target="mcts")
+
+
+def test_teacher_coef_distils_the_analyse_restore_loop_and_anneals_to_zero():
+    """``teacher_coef``: optimising on a fixed batch moves the actor towards
+    ``policies.analyse_restore_target`` at the decision points, and the term's weight falls linearly
+    from 1 to 0 over ``teacher_anneal`` of the updates."""
+    from acdzero_jax.training.ppo import teacher_target
+
+    cfg = dataclasses.replace(SMOKE, teacher_coef=5.0, teacher_anneal=0.5, total_env_steps=SMOKE.steps_per_update * 4)
+    init, _, train = make_train(cfg)
+    runner = jax.jit(init)(jax.random.key(3))
+    runner, batch, _ = jax.jit(train.collect)(runner)
+    assert float(batch.teacher_scale) == 1.0
+    kl, _ = _metric_over_steps(train, runner, batch, "kl_teacher")
+    assert kl[-1] < kl[0] - 0.05, kl
+    _, later, _ = jax.jit(train.collect)(runner.replace(update=jnp.int32(1)))
+    assert float(later.teacher_scale) == pytest.approx(0.5)
+    _, done, _ = jax.jit(train.collect)(runner.replace(update=jnp.int32(2)))
+    assert float(done.teacher_scale) == 0.0
+    # the target is a distribution over the agent's valid graph actions
+    tgt = np.asarray(teacher_target(jax.tree.map(lambda x: x[0], batch.obs), 4))  # [E, 242]
+    np.testing.assert_allclose(tgt.sum(-1), 1.0, rtol=1e-6)
+    assert not (tgt > 0)[~np.asarray(batch.valid[4, 0])].any()
+    with pytest.raises(ValueError, match="teacher_coef"):
+        TrainConfig(teacher_coef=-1.0)

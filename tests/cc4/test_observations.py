@@ -5,6 +5,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from acdzero_jax.envs.cc4 import actions as A, constants as C
@@ -231,3 +232,25 @@ def test_onehot_view_and_kinds():
     assert set(np.unique(host_kind)) <= {0, 1}  # server / user, from the hostname
     servers = C.HOST_IS_SERVER[np.maximum(G.AGENT_SLOTS, 0)]
     np.testing.assert_array_equal(kinds[:, :G.N_HOST][mask[:, :G.N_HOST]], np.where(servers, 0, 1)[mask[:, :G.N_HOST]])
+
+
+def test_graph_version_3_adds_the_analyse_recency_and_version_2_is_still_built():
+    from acdzero_jax.envs.cc4 import CC4Env
+
+    _, ts = CC4Env().reset(jax.random.key(0))
+    obs = ts.observation
+    slots = G.AGENT_SLOTS[2]
+    h = int(slots[np.asarray(obs.host_exists)[np.maximum(slots, 0)] & (slots >= 0)][4])
+    node = int(np.where(slots == h)[0][0])
+    o = obs.replace(t=jnp.int32(101), last_analysed=obs.last_analysed.at[h].set(50), analysed=obs.analysed.at[h].set(True))
+    v3, v2 = G.agent_graph(o, 2), G.agent_graph(o, 2, version=2)
+    np.testing.assert_allclose(float(v3.nodes["x"][node, 9]), 1.0 - 50.0 / G.ANALYSE_AGE, rtol=1e-6)
+    assert float(jnp.abs(v3.nodes["x"][:G.N_HOST, 9]).sum()) == pytest.approx(1.0 - 50.0 / G.ANALYSE_AGE)
+    assert not np.asarray(v2.nodes["x"][:G.N_HOST, 9]).any()  # version 2: the tenth host feature is zero
+    same = v3.nodes["x"].at[:G.N_HOST, 9].set(0.0)  # and nothing else differs
+    np.testing.assert_array_equal(np.asarray(v2.nodes["x"]), np.asarray(same))
+    for a, b in zip(jax.tree.leaves(v2._replace(nodes={**v2.nodes, "x": 0})),
+                    jax.tree.leaves(v3._replace(nodes={**v3.nodes, "x": 0}))):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="version 7"):
+        G.agent_graph(o, 2, version=7)

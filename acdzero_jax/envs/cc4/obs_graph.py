@@ -21,7 +21,8 @@ process / network event this step       BlueFlatWrapper event bits (spec §8.2)
 recency of past events                  the agent's memory of those bits (reset by its Restore)
 restoring / removing / analysing /      its own submitted action and its known duration (§3.3)
 decoying this host now
-analysed since its Restore              its own actions
+analysed since its Restore, and how     its own actions (version 3: the step of its last Analyse)
+long ago its last Analyse ran
 file nodes (cmd.sh / escalate.sh found) the raw result of its own Analyse
 port nodes (a decoy listening there)    the raw result of its own DeployDecoy (the new process and
                                         its service name, hence the port); removed by its Restore
@@ -32,6 +33,8 @@ globals: phase, step, steps to next     the phase element of the flat vector and
 phase, busy, remaining ticks, agent id  its own submissions
 ======================================  ===========================================================
 
+Added in version 3: the recency of the host's last Analyse (the tenth host feature, zero before);
+``agent_graph(..., version=2)`` still builds version 2 for checkpoints trained on it.
 Dropped in version 2: the ports of real services and the "has OTService" host role (both read the
 initial service layout, which blue never sees).
 
@@ -46,7 +49,10 @@ type       count  kind (one-hot)     ``x`` features
 =========  =====  =================  ====================================================================
 Host       48     role (server/user) process / network event this step; recency of the last process /
                                      network event (exp(-age/10)); being restored / removed / analysed /
-                                     decoyed by the agent's running action; analysed since its Restore.
+                                     decoyed by the agent's running action; analysed since its Restore;
+                                     (version 3) recency of its last Analyse, 1 - min(age, 250) / 250
+                                     (0: none since its Restore), so a network can find the host
+                                     analysed longest ago, as a turn over the hosts does.
                                      (OS: always Linux in CC4, so it carries no information.)
 Subnet     9      subnet id          own-zone flag; the 8-bit message received from the agent defending
                                      this subnet (on each of the sender's subnets); sender flag
@@ -83,7 +89,9 @@ from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.state import BlueObservation
 
-OBS_VERSION = 2  # bump when a feature changes; checkpoints record it (checkpoint.py)
+OBS_VERSION = 3  # bump when a feature changes; checkpoints record it (checkpoint.py)
+OBS_VERSIONS = (2, 3)  # the versions ``agent_graph`` builds (a network reads the one it was trained on)
+ANALYSE_AGE = 250.0  # steps over which the Analyse recency falls from 1 to 0 (version 3)
 
 # --------------------------------------------------------------------------------------------
 # Layout
@@ -255,13 +263,29 @@ def onehot_node_features(graph: jraph.GraphsTuple) -> jnp.ndarray:
     return x * graph.nodes["mask"][..., None]
 
 
-def graph_observation(obs: BlueObservation) -> jraph.GraphsTuple:
+def analyse_recency(obs: BlueObservation, agent) -> jnp.ndarray:
+    """f32[48]: ``1 - min(age, ANALYSE_AGE) / ANALYSE_AGE`` of each host node's last Analyse, where
+    ``age`` counts the steps since it ran (0: the step just executed); 0 where none ran since the host's Restore."""
+    last = agent_hosts(obs.last_analysed, agent)
+    age = (obs.t - 1 - last).astype(jnp.float32)
+    return jnp.where(last >= 0, 1.0 - jnp.minimum(age, ANALYSE_AGE) / ANALYSE_AGE, 0.0).astype(DTYPE)
+
+
+def graph_observation(obs: BlueObservation, version: int = OBS_VERSION) -> jraph.GraphsTuple:
     """One padded graph per blue agent; every leaf has a leading agent axis of size 5."""
-    return jax.vmap(agent_graph, in_axes=(None, 0))(obs, jnp.arange(C.N_BLUE))
+    return jax.vmap(lambda a: agent_graph(obs, a, version))(jnp.arange(C.N_BLUE))
 
 
-def agent_graph(obs: BlueObservation, agent) -> jraph.GraphsTuple:
-    """The graph observation of one agent (``agent`` may be traced, e.g. under ``vmap``)."""
+def check_version(version: int) -> int:
+    if version not in OBS_VERSIONS:
+        raise ValueError(f"graph observation version {version!r} is not one this code builds {OBS_VERSIONS}")
+    return version
+
+
+def agent_graph(obs: BlueObservation, agent, version: int = OBS_VERSION) -> jraph.GraphsTuple:
+    """The graph observation of one agent (``agent`` may be traced, e.g. under ``vmap``), in
+    observation ``version`` (static; ``OBS_VERSIONS``)."""
+    check_version(version)
     f32 = lambda x: x.astype(DTYPE)  # noqa: E731
     hosts = lambda x: agent_hosts(x, agent)  # noqa: E731
     slots, slot_valid = _SLOTS[agent], _SLOT_VALID[agent]
@@ -281,7 +305,7 @@ def agent_graph(obs: BlueObservation, agent) -> jraph.GraphsTuple:
         f32(hosts(obs.proc_event)), f32(hosts(obs.net_event)), recency(obs.last_proc), recency(obs.last_net),
         f32(running & (verb == C.B_RESTORE)), f32(running & (verb == C.B_REMOVE)),
         f32(running & (verb == C.B_ANALYSE)), f32(running & (verb == C.B_DECOY)),
-        f32(hosts(obs.analysed)), jnp.zeros(N_HOST, DTYPE),
+        f32(hosts(obs.analysed)), analyse_recency(obs, agent) if version >= 3 else jnp.zeros(N_HOST, DTYPE),
     ], -1)
 
     # Ports: a port node exists where a decoy the agent deployed listens (DeployDecoy's result names

@@ -105,9 +105,38 @@ def analyse_restore(obs, mask, key):
     return jnp.where(obs.busy, _SLEEP, act).astype(jnp.int32)
 
 
+def analyse_restore_target(obs, mask):
+    """f32[5, A]: the permutation-invariant form of ``analyse_restore``, as a distribution.
+
+    Uniform over the Restores of the agent's hosts whose last Analyse found ``cmd.sh`` /
+    ``escalate.sh``; with none, uniform over the Analyses of its hosts analysed longest ago
+    (``obs.last_analysed``; never since their Restore counts as longest). ``analyse_restore``'s
+    turn follows the hosts' order in the action layout; this one reads no host identity, only what
+    the agent's own Analyses returned and when they ran, so a permutation-invariant network can
+    represent it exactly (it is the teacher of ``TrainConfig.teacher_coef``). A busy agent's
+    target is its Sleep.
+    """
+    found = (obs.found_cmd | obs.found_esc)[_HOST]  # [5, A]
+    restore = mask & _RESTORE & found
+    analyse = mask & _ANALYSE
+    last = jnp.where(analyse, obs.last_analysed[_HOST], jnp.iinfo(jnp.int32).max)
+    oldest = analyse & (last == last.min(-1, keepdims=True))
+    pick = jnp.where(restore.any(-1, keepdims=True), restore, oldest)
+    sleep_1h = jnp.arange(A.MAX_ACTIONS)[None] == _SLEEP[:, None]
+    pick = jnp.where(pick.any(-1, keepdims=True) & ~obs.busy[:, None], pick, sleep_1h)
+    return pick / pick.sum(-1, keepdims=True)
+
+
+def analyse_oldest_restore(obs, mask, key):
+    """Samples ``analyse_restore_target``: ``analyse_restore`` without the hosts' order."""
+    target = analyse_restore_target(obs, mask)
+    idx, _ = choose_uniform(target > 0, jax.random.uniform(key, mask.shape[:-1]))
+    return idx.astype(jnp.int32)
+
+
 POLICIES = {"sleep": sleep, "random": random, "random_unmasked": random_unmasked,
             "blind_recover": blind_recover, "alert_restore": alert_restore,
-            "analyse_restore": analyse_restore}
+            "analyse_restore": analyse_restore, "analyse_oldest_restore": analyse_oldest_restore}
 
 
 def get_policy(name: str):
