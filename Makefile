@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 train: $(STAMP)
-	$(PY) -m experiments.cc4_train --preset $(PRESET) --seed $(SEED) --snapshot-every 150 --out $(OUT)
+	$(PY) -m experiments.cc4_train --preset $(PRESET) --seed $(SEED) --snapshot-every 150 --validate 20 --out $(OUT)
 
 demo: $(STAMP)
 	$(PY) -m experiments.cc4_train --preset demo --seed $(SEED) --out runs/demo-seed$(SEED)

@@ -36,15 +36,15 @@ DEFAULTS = {
     + [{"policy": "gumbel", "batch": b, "candidates": 24, "batched_root_expansion": False} for b in (16, 80)],
     "actor": [{"what": "agent"}, {"what": "env"}],
     "train": [{"algo": "acdzero", "preset": "cpu", "set": ["search.num_candidates=0"]},  # full search tree
-              {"algo": "acdzero", "preset": "cpu", "set": ["search_capacity=1", "update_capacity=1"]},  # no capacities
+              {"algo": "acdzero", "preset": "cpu", "set": ["capacity.search=1", "capacity.update=1"]},  # no capacities
               {"algo": "acdzero", "preset": "cpu"},
               {"algo": "acdzero", "preset": "cpu", "set": ["search.batched_root_expansion=false"]},
-              {"algo": "acdzero", "preset": "cpu", "set": ["search_overflow=defer", "update_overflow=drop"]},
+              {"algo": "acdzero", "preset": "cpu", "set": ["capacity.search_overflow=defer", "capacity.update_overflow=drop"]},
               {"algo": "acdzero", "preset": "cpu-fast"},
               {"algo": "acdzero", "preset": "cpu", "search": "muzero"}, {"algo": "gcn_ppo"}, {"algo": "ppo_flat"}],
     # the exact capacities of the cpu preset against its full computation, and against mctx.search
     # for every search (no batched root expansion), in one process
-    "interleaved": [{"variants": [[], ["search_capacity=1", "update_capacity=1"],
+    "interleaved": [{"variants": [[], ["capacity.search=1", "capacity.update=1"],
                                   ["search.batched_root_expansion=false"]]}],
 }
 QUICK = {  # ``--quick`` (what ``make bench`` runs): the headline configurations only
@@ -165,8 +165,8 @@ def train(algo: str, search: str | None = None, preset: str = "cpu", set: list[s
     cfg = apply_overrides(dataclasses.replace(TRAIN_PRESETS[preset], algo=algo), list(set))
     if search:
         cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, policy=search, num_candidates=0))
-    init, update, tr = make_train(cfg)
-    runner = jax.jit(init)(jax.random.key(0))
+    tr = make_train(cfg)
+    runner = jax.jit(tr.init)(jax.random.key(0))
     collect, optimise = jax.jit(tr.collect), jax.jit(tr.optimise)
     c_first, c_med, _ = time_fn(lambda r: collect(r)[1], runner, repeats=3)
     _, batch, stats = collect(runner)
@@ -200,9 +200,9 @@ def interleaved(variants: list, preset: str = "cpu", updates: int = 12):
     state = []
     for sets in variants:
         cfg = apply_overrides(TRAIN_PRESETS[preset], list(sets))
-        init, update, _ = make_train(cfg)
-        update = jax.jit(update)
-        runner = jax.jit(init)(jax.random.key(0))
+        tr = make_train(cfg)
+        update = jax.jit(tr.update)
+        runner = jax.jit(tr.init)(jax.random.key(0))
         t0 = time.perf_counter()
         runner, m = update(runner)
         jax.block_until_ready(m)

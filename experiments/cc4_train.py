@@ -32,7 +32,7 @@ from pathlib import Path
 
 def parse_args(argv=None):
     from acdzero_jax.config import TRAIN_PRESETS
-    from acdzero_jax.training.ppo import ABLATIONS, ALGOS
+    from acdzero_jax.config import ABLATIONS, ALGOS
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1], parents=[multi_host_parser()])
@@ -54,10 +54,18 @@ def parse_args(argv=None):
                    help="updates between checkpoints (default 20; --resume: the run's own)")
     p.add_argument("--snapshot-every", type=int, default=None,
                    help="keep the policy every N updates in snapshots/ (0 = off, the default; --resume: the run's own)")
+    p.add_argument("--validate", type=int, default=None, metavar="EPISODES",
+                   help="score each snapshot on EPISODES episodes of the validation seed as it is written "
+                        "(validation.jsonl, and the progress line); 0 = off, the default; --resume: the run's own")
+    p.add_argument("--validate-seed", type=int, default=None,
+                   help=f"the validation seed (default {VALIDATION_SEED}; never the evaluation seed {EVAL_SEED})")
     p.add_argument("--devices", type=int, default=None,
                    help="data parallel: shard the environments over N devices (0 = all, default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     return p.parse_args(argv)
+
+
+VALIDATION_SEED, EVAL_SEED = 777, 12345
 
 
 def build_config(args):
@@ -120,7 +128,7 @@ def main(argv=None):
 
 
 def prepare_run(args, out: Path):
-    from acdzero_jax.config import from_dict, to_dict
+    from acdzero_jax.config import from_dict, removed_options, to_dict
 
     cfg_path = out / "config.json"
     if args.resume and args.init_from:
@@ -130,6 +138,10 @@ def prepare_run(args, out: Path):
         if not cfg_path.exists():
             raise ValueError(f"--resume: {cfg_path} not found (nothing to resume)")
         saved = json.loads(cfg_path.read_text())
+        removed = removed_options(saved["train"])
+        if removed:
+            raise ValueError(f"--resume: {out} trains with options removed on 2026-12-20 ({removed}); its policies "
+                             "still evaluate, but the run cannot continue on this code")
         cfg = from_dict(saved["train"])
         if args.total_steps:
             cfg = dataclasses.replace(cfg, total_env_steps=args.total_steps)
@@ -171,20 +183,70 @@ def resolve_saving(args, saved: dict | None, has_snapshots: bool) -> dict:
     snap_every = args.snapshot_every if args.snapshot_every is not None else saved.get("snapshot_every", 0)
     if ckpt_every < 1 or snap_every < 0:
         raise ValueError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got {ckpt_every} and {snap_every}")
-    args.checkpoint_every, args.snapshot_every = ckpt_every, snap_every
-    return {"checkpoint_every": ckpt_every, "snapshot_every": snap_every}
+    validate = args.validate if args.validate is not None else saved.get("validate", 0)
+    seed = args.validate_seed if args.validate_seed is not None else saved.get("validate_seed", VALIDATION_SEED)
+    if validate < 0:
+        raise ValueError(f"--validate must be >= 0 episodes, got {validate}")
+    if validate and not snap_every:
+        raise ValueError("--validate scores the snapshots as they are written: it needs --snapshot-every N")
+    if seed == EVAL_SEED:
+        raise ValueError(f"--validate-seed {EVAL_SEED} is the evaluation seed of the reported tables; no choice "
+                         "made during training may see it")
+    args.checkpoint_every, args.snapshot_every, args.validate, args.validate_seed = ckpt_every, snap_every, validate, seed
+    return {"checkpoint_every": ckpt_every, "snapshot_every": snap_every,
+            **({"validate": validate, "validate_seed": seed} if validate else {})}
+
+
+def _truncate_jsonl(path: Path, start_update: int):
+    """Keep the lines of ``path`` up to ``start_update`` (a resumed run redoes the rest)."""
+    if path.exists():
+        lines = [l for l in path.read_text().splitlines() if l.strip()]
+        path.write_text("".join(l + "\n" for l in lines if json.loads(l)["update"] <= start_update))
+
+
+class Validator:
+    """Scores each snapshot as it is written: the official protocol (actor, sampling) on ``episodes``
+    episodes of the validation seed, one compilation for the run (the parameters are an argument).
+    Appends ``{snapshot, update, env_steps, train_seconds, score, score_se, episodes, seed}`` to
+    ``validation.jsonl``, the rows ``experiments.time_to_score`` would compute for the same seed."""
+
+    def __init__(self, out: Path, episodes: int, seed: int, start_update: int):
+        self.path, self.episodes, self.seed, self.runner = out / "validation.jsonl", episodes, seed, None
+        _truncate_jsonl(self.path, start_update)
+
+    def __call__(self, snap: Path, train_seconds: float) -> dict:
+        import numpy as np
+
+        from acdzero_jax.envs.cc4 import CC4Env
+        from acdzero_jax.envs.cc4.rollout import episode_runner
+        from acdzero_jax.evaluation.protocol import collect_for_metrics, evaluate_jax
+        from acdzero_jax.loading import load_policy_fn
+
+        act, params, _ = load_policy_fn(snap)
+        info = json.loads((snap / "policy.json").read_text())
+        if self.runner is None:
+            self.runner = episode_runner(CC4Env(), act, collect_for_metrics, with_params=True)
+        t0 = time.time()
+        scores = np.asarray(evaluate_jax(act, self.episodes, self.seed, min(self.episodes, 50), params=params,
+                                         runner=self.runner, progress=False)["scores"], np.float64)
+        row = {"snapshot": snap.name, "update": info["update"], "env_steps": info["env_steps"],
+               "train_seconds": train_seconds, "score": float(scores.mean()),
+               "score_se": float(scores.std(ddof=1) / np.sqrt(len(scores))) if len(scores) > 1 else 0.0,
+               "episodes": len(scores), "seed": self.seed, "seconds": time.time() - t0}
+        with self.path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        return row
 
 
 class Logger:
-    """metrics.jsonl writer (truncates lines beyond ``start_update`` on resume) + console/tqdm."""
+    """metrics.jsonl writer (truncates lines beyond ``start_update`` on resume) + console/tqdm, with
+    the time left at the recent pace and the latest validation score (``--validate``)."""
 
     def __init__(self, out: Path, start_update: int, total_updates: int, progress: bool):
         self.path = out / "metrics.jsonl"
-        if self.path.exists():
-            lines = [l for l in self.path.read_text().splitlines() if l.strip()]
-            keep = [l for l in lines if json.loads(l)["update"] <= start_update]
-            self.path.write_text("".join(l + "\n" for l in keep))
+        _truncate_jsonl(self.path, start_update)
         self.f = self.path.open("a")
+        self.total, self.recent, self.val, self.score = total_updates, [], None, float("nan")
         self.bar = None
         if progress:
             try:
@@ -194,13 +256,25 @@ class Logger:
             except ImportError:
                 pass
 
+    def validated(self, row: dict):
+        """Show a snapshot's validation score from now on (and say it once)."""
+        self.val = row
+        msg = (f"validation {row['snapshot']}: {row['score']:.1f} +- {row['score_se']:.1f} "
+               f"({row['episodes']} episodes, seed {row['seed']}, {row['seconds']:.0f}s)")
+        (self.bar.write if self.bar is not None else print)(msg)
+
     def log(self, row: dict):
         self.f.write(json.dumps(row) + "\n")
         self.f.flush()
+        if not math.isnan(row["score"]):
+            self.score = row["score"]  # the last finished training episodes' mean (episodes end every ~500 steps)
+        self.recent = (self.recent + [row["seconds"]])[-50:]
+        left = (self.total - row["update"]) * sum(self.recent) / len(self.recent)
         post = {"steps": row["env_steps"], "eps": row["episodes_total"],
-                "score": "-" if math.isnan(row["score"]) else f"{row['score']:.0f}",
+                "score": "-" if math.isnan(self.score) else f"{self.score:.0f}",
+                **({"val": f"{self.val['score']:.0f}@{self.val['snapshot']}"} if self.val else {}),
                 **({"ent": f"{row['entropy']:.2f}"} if "entropy" in row else {}),
-                "sps": f"{row['env_steps_per_s']:.0f}", "dps": f"{row['decisions_per_s']:.0f}"}
+                "sps": f"{row['env_steps_per_s']:.0f}", "left": f"{int(left // 3600)}h{int(left % 3600 // 60):02d}m"}
         if self.bar is not None:
             self.bar.set_postfix(post, refresh=False)
             self.bar.update(1)
@@ -218,17 +292,11 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     import numpy as np
 
     from acdzero_jax import checkpoint as ckpt
-    from acdzero_jax.training.ppo import make_train
+    from acdzero_jax.training import make_trainer
+    from acdzero_jax.training.parallel import barrier, gather, jit_sharded, place
 
-    if cfg.algo == "dqn_flat":
-        from acdzero_jax.training.dqn import make_dqn_train
-
-        init, update = make_dqn_train(cfg)
-    else:
-        init, update, _ = make_train(cfg)
-    from acdzero_jax.training.ppo import barrier, gather, jit_sharded, place
-
-    init_j, update_j, shardings = jit_sharded(init, update, cfg.n_envs, cfg.devices)
+    trainer = make_trainer(cfg)
+    init_j, update_j, shardings = jit_sharded(trainer.init, trainer.update, cfg.n_envs, cfg.devices)
     run_obs = ckpt.obs_version("mlp" if cfg.algo == "dqn_flat" else cfg.net)
     seed = meta_cfg["seed"]
     runner = init_j(jax.random.key(seed))
@@ -259,6 +327,7 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     print(f"training {cfg.algo}{'/' + cfg.ablate if cfg.ablate else ''} ({what}) for {n_updates} updates x "
           f"{cfg.steps_per_update} env-steps -> {out}", flush=True)
     log = Logger(out, start, n_updates, progress=not args.no_progress) if main_process else None
+    validator = Validator(out, args.validate, args.validate_seed, start) if main_process and args.validate else None
     all_finite = jax.jit(lambda p: jax.tree.reduce(lambda a, x: a & jax.numpy.isfinite(x).all(), p, True))
     train_seconds = sum(json.loads(l)["seconds"] for l in (out / "metrics.jsonl").read_text().splitlines()
                         if l.strip()) if main_process else 0.0
@@ -297,7 +366,9 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
             if args.snapshot_every and (u + 1) % args.snapshot_every == 0:
                 params = gather(runner.params)  # a collective: every process takes part
                 if main_process:
-                    save_snapshot(out, params, cfg, u + 1, int(runner.env_steps), train_seconds, run_obs)
+                    snap = save_snapshot(out, params, cfg, u + 1, int(runner.env_steps), train_seconds, run_obs)
+                    if args.validate:
+                        log.validated(validator(snap, train_seconds))
             if (u + 1) % args.checkpoint_every == 0 or u + 1 == n_updates:
                 state = gather(runner)
                 if main_process:

@@ -26,7 +26,6 @@ per unroll step.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -51,6 +50,31 @@ def parse_args(argv=None):
     return a
 
 
+def lookup_samples(sample_id, next_id, x):
+    """The rows of ``x`` at each sample's chain decision k + 1, found in the minibatch by id.
+
+    ``sample_id`` int32[M] (unique), ``next_id`` int32[M] (the id wanted by each sample), ``x``
+    [M, ...] (float or bool). Returns ``(found bool[M], rows [M, ...])``: float rows under
+    ``stop_gradient``, zeros / False where not found.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    match = next_id[:, None] == sample_id[None, :]  # [M, M]: at most one True per row
+    flat = x.reshape(x.shape[0], -1)
+    rows = (match.astype(jnp.float32) @ flat.astype(jnp.float32)).reshape(x.shape)
+    rows = rows > 0.5 if x.dtype == jnp.bool_ else jax.lax.stop_gradient(rows.astype(x.dtype))
+    return match.any(1), rows
+
+
+def cosine_distance(x, y, eps: float = 1e-6):
+    """``1 - cos(x, y)`` over the last axis (0 for parallel vectors, 2 for opposite ones)."""
+    import jax.numpy as jnp
+
+    norm = lambda v: v / jnp.sqrt(jnp.maximum((v ** 2).sum(-1, keepdims=True), eps ** 2))  # noqa: E731
+    return 1.0 - (norm(x) * norm(y)).sum(-1)
+
+
 def model_diagnostics(nets, cfg, params, agent, mb, key):
     """Per-sample diagnostics of one agent's model on a batch flattened to ``[N]`` (a :class:`Batch`
     of that agent; ``params`` unstacked). Returns a dict of arrays ``[K, N]`` and their weights."""
@@ -58,7 +82,7 @@ def model_diagnostics(nets, cfg, params, agent, mb, key):
     import jax.numpy as jnp
 
     from acdzero_jax.envs.cc4 import obs_graph as G
-    from acdzero_jax.training.ppo import cosine_distance, host_nodes, lookup_samples, red_probe_loss
+    from acdzero_jax.training.ppo import host_nodes, red_probe_loss
 
     views = jax.vmap(lambda o: G.agent_graph(o, agent, nets.obs_version))(mb.obs)
     root = jax.vmap(nets.represent, in_axes=(None, 0))(params, views)
@@ -154,7 +178,7 @@ def main(argv=None):
 
     from acdzero_jax.checkpoint import CheckpointError
     from acdzero_jax.loading import load_policy_fn, load_run_config
-    from acdzero_jax.training.ppo import make_train, map_batch
+    from acdzero_jax.training.ppo import batch_axes, make_train, map_batch
 
     try:
         cfg, _ = load_run_config(args.checkpoint)
@@ -167,8 +191,8 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     t0 = time.time()
-    init, _, train = make_train(cfg)
-    nets = train.networks
+    train = make_train(cfg)
+    init, nets = train.init, train.networks
     k_init, k_diag = jax.random.split(jax.random.key(args.seed))
     # acting as at the end of training (past the warm-up: with the search if it was trained with one)
     runner = jax.jit(init)(k_init).replace(params=params, update=jnp.int32(cfg.n_updates))
@@ -181,8 +205,7 @@ def main(argv=None):
     @jax.jit
     def diag(params, batch, key):
         mb = flat(batch)
-        axes = type(mb)(obs=None, **{f: 0 for f in mb._fields if f not in ("obs", "distill_scale", "teacher_scale")},
-                    distill_scale=None, teacher_scale=None)
+        axes = batch_axes(shared_obs=True)
         f = lambda p, a, m, k: model_diagnostics(nets, cfg, p, a, m, k)  # noqa: E731
         return jax.vmap(f, in_axes=(0, 0, axes, 0))(params, jnp.arange(5), mb, jax.random.split(key, 5))
 
@@ -194,7 +217,7 @@ def main(argv=None):
     d = {k: (np.stack if k.startswith("red_") else np.concatenate)([p[k] for p in parts], axis=0 if k.startswith("red_") else -1)
          for k in parts[0]}
     report = {"checkpoint": args.checkpoint, "seed": args.seed, "rollouts": args.rollouts,
-              "env_steps": args.rollouts * n, "searching": bool(cfg.uses_search and cfg.act_with == "search"),
+              "env_steps": args.rollouts * n, "searching": bool(cfg.uses_search),
               **summarise(d), "wall_seconds": time.time() - t0,
               "command": "python -m experiments.model_consistency " + " ".join(sys.argv[1:] if argv is None else argv)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

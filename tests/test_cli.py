@@ -155,11 +155,14 @@ def test_multi_host_flags_must_come_together(tmp_path, capsys):
     assert "--num-processes and --process-id" in capsys.readouterr().err
 
 
-def test_snapshots_and_time_to_score(tmp_path):
+def test_snapshots_validation_and_time_to_score(tmp_path, capsys):
+    """Snapshots, scored as they are written (``--validate``) exactly as ``time_to_score`` scores
+    them afterwards; the evaluation seed is refused by both."""
     from experiments import time_to_score
 
     run = tmp_path / "run"
-    assert _train(run, "--total-steps", "64", "--snapshot-every", "1") == 0
+    assert _train(run, "--total-steps", "64", "--snapshot-every", "1", "--validate", "1", "--validate-seed", "3") == 0
+    assert "validation u000002" in capsys.readouterr().out
     snaps = sorted(p.name for p in (run / "snapshots").iterdir())
     assert snaps == ["u000001", "u000002"]
     info = json.loads((run / "snapshots" / "u000002" / "policy.json").read_text())
@@ -171,11 +174,19 @@ def test_snapshots_and_time_to_score(tmp_path):
     rep = json.loads(out.read_text())
     points = rep["runs"]["run"]["points"]
     assert [p["snapshot"] for p in points] == snaps and all(p["score"] < 0 for p in points)
+    val = [json.loads(line) for line in (run / "validation.jsonl").read_text().splitlines()]
+    assert [v["snapshot"] for v in val] == snaps and [v["seed"] for v in val] == [3, 3]
+    assert [v["score"] for v in val] == [p["score"] for p in points]  # the same protocol, the same episodes
+    assert json.loads((run / "config.json").read_text())["saving"]["validate"] == 1
     reach = rep["runs"]["run"]["first_reaching"]
     assert reach["-1000000000.0"]["snapshot"] == "u000001" and reach["0.0"] is None
     assert out.with_suffix(".png").exists()
     with pytest.raises(SystemExit):  # the reported tables' evaluation seed is never a validation seed
         time_to_score.parse_args(["--runs", str(run), "--seeds", "12345", "--out", str(out)])
+    assert _train(tmp_path / "v1", "--validate", "2", "--validate-seed", "12345", "--snapshot-every", "1") == 2
+    assert "evaluation seed" in capsys.readouterr().err
+    assert _train(tmp_path / "v2", "--validate", "2") == 2  # nothing to validate without snapshots
+    assert "--snapshot-every" in capsys.readouterr().err
 
 
 def test_resume_keeps_the_runs_snapshot_and_checkpoint_intervals(tmp_path, capsys):
@@ -297,8 +308,8 @@ def test_init_from_fine_tunes_from_another_runs_parameters(tmp_path, trained_bas
 
     src = trained_baseline("acdzero")
     out = tmp_path / "ft"
-    assert _train(out, "--init-from", str(src), "--total-steps", "32", "--set", "red_probe_coef=1.0",
-                  "--set", "red_probe_unroll=true", "--set", "lr=1e-12") == 0
+    assert _train(out, "--init-from", str(src), "--total-steps", "32", "--set", "aux.red_probe_coef=1.0",
+                  "--set", "lr=1e-12") == 0
     assert "new parameters" in capsys.readouterr().out
     assert json.loads((out / "config.json").read_text())["init_from"] == str(src)
     a = ckpt.serialization.msgpack_restore((src / "policy.msgpack").read_bytes())
@@ -306,7 +317,7 @@ def test_init_from_fine_tunes_from_another_runs_parameters(tmp_path, trained_bas
     # lr ~ 0: every parameter of the source is where it was
     jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, atol=1e-6), a["params"]["representation"],
                  b["params"]["representation"])
-    assert "host_query" in b["params"] and "host_query" not in a["params"]
+    assert "host_logit" in b["params"] and "host_logit" not in a["params"]
     assert _train(tmp_path / "bad", "--init-from", str(trained_baseline("ppo_flat")), "--total-steps", "32") == 2
     assert "algo" in capsys.readouterr().err
     assert _train(tmp_path / "bad2", "--init-from", str(tmp_path / "nothing"), "--total-steps", "32") == 2

@@ -159,8 +159,6 @@ def miniature(module, argv, run_dir):
         argv = _opt(argv, "--total-steps", 64 if "--resume" in argv else 32) + ["--no-progress"]
         if "--init-from" in argv:  # fine-tuning: from the tiny smoke run (a full-size one does not fit smoke)
             argv = _opt(argv, "--init-from", run_dir)
-            if "red_probe_unroll=true" in argv:  # the smoke preset lacks the root red-presence loss it extends
-                argv = ["--set", "red_probe_coef=1.0"] + argv  # applied before the option it enables
     elif name in ("cc4_eval", "cc4_view"):
         if "--record" not in argv or name == "cc4_eval":
             argv = _opt(argv, "--episodes", 4 if "--record" in argv else 2)

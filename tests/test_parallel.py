@@ -15,12 +15,15 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 SHARDED = textwrap.dedent("""
     import jax, numpy as np
-    from acdzero_jax.training.ppo import TrainConfig, make_train, jit_sharded
+    from acdzero_jax.config import PPOConfig
+    from acdzero_jax.training.ppo import TrainConfig, make_train
+    from acdzero_jax.training.parallel import jit_sharded
     from acdzero_jax.agent.networks import NETWORK_PRESETS
     assert len(jax.devices()) == 4
-    cfg = TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=8, rollout_steps=4, n_epochs=1, n_minibatches=2,
+    cfg = TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=8, rollout_steps=4, ppo=PPOConfig(n_epochs=1, n_minibatches=2),
                       unroll_steps=2)
-    init, update, _ = make_train(cfg)
+    tr = make_train(cfg)
+    init, update = tr.init, tr.update
     runs = []
     for n in (1, 4):
         i, u, _ = jit_sharded(init, update, cfg.n_envs, n)
@@ -52,11 +55,14 @@ DIST = textwrap.dedent("""
     pid, port = int(sys.argv[1]), sys.argv[2]
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(f"127.0.0.1:{port}", num_processes=2, process_id=pid)
-    from acdzero_jax.training.ppo import TrainConfig, make_train, jit_sharded
+    from acdzero_jax.config import PPOConfig
+    from acdzero_jax.training.ppo import TrainConfig, make_train
+    from acdzero_jax.training.parallel import jit_sharded
     from acdzero_jax.agent.networks import NETWORK_PRESETS
-    cfg = TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=4, rollout_steps=4, n_epochs=1, n_minibatches=2,
+    cfg = TrainConfig(net=NETWORK_PRESETS["smoke"], n_envs=4, rollout_steps=4, ppo=PPOConfig(n_epochs=1, n_minibatches=2),
                       unroll_steps=1, devices=0)
-    init, update, _ = make_train(cfg)
+    tr = make_train(cfg)
+    init, update = tr.init, tr.update
     i, u, _ = jit_sharded(init, update, cfg.n_envs, 0)
     r, m = u(i(jax.random.key(0)))
     print("LOSS", float(m["loss"]), "UPDATES", int(r.update))

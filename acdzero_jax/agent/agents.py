@@ -26,7 +26,7 @@ from acdzero_jax.envs.cc4 import obs_graph as G
 from acdzero_jax.envs.cc4.obs_flat import flat_observation
 from acdzero_jax.envs.cc4.state import BlueObservation
 from acdzero_jax.agent.networks import AgentNetworks
-from acdzero_jax.agent.search import SearchConfig, actor_policy, make_search, masked_logits, root_outputs
+from acdzero_jax.agent.search import SearchConfig, actor_policy, make_search, root_outputs
 
 _ZONE_SLOTS = jnp.asarray(C.HOST_BLUE[None, :] == jnp.arange(C.N_BLUE)[:, None])  # [B, H]
 
@@ -62,23 +62,46 @@ def per_agent(tree):
     return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tree)
 
 
+def split_agents(networks: AgentNetworks, fn_for, *args, in_axes=0):
+    """``jax.vmap(fn_for(False), in_axes)(*args)`` over the leading agent axis, where the one-subnet
+    agents (0..3) get ``fn_for(True)`` when the networks take compact graphs
+    (``AgentNetworks.compact_graphs``): the one place the agents are split into the two groups.
+
+    ``in_axes`` is ``jax.vmap``'s (a prefix of ``args``); arguments with axis None are shared by the
+    agents. Outputs must have a leading agent axis (they are concatenated back in agent order).
+    """
+    if not (networks.compact_graphs and networks.observation == "graph"):
+        return jax.vmap(fn_for(False), in_axes=in_axes)(*args)
+    n = len(G.COMPACT_AGENTS)
+    axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
+
+    def part(sl):
+        def cut(ax, x):  # ax: None (shared), 0 (agent axis) or a pytree prefix of them
+            if ax is None:
+                return x
+            if isinstance(ax, int):
+                return jax.tree.map(lambda v: v[sl], x)
+            return jax.tree.map(cut, ax, x, is_leaf=lambda v: v is None)
+
+        return [cut(ax, a) for ax, a in zip(axes, args)]
+
+    small = jax.vmap(fn_for(True), in_axes=in_axes)(*part(slice(0, n)))
+    big = jax.vmap(fn_for(False), in_axes=in_axes)(*part(slice(n, None)))
+    return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), small, big)
+
+
 def map_agents(networks: AgentNetworks, fn, params, views, *args):
     """``jax.vmap(fn)(params, views, *args)`` over the leading agent axis of every argument.
 
     ``views`` are per-agent observations ``[5, B, ...]``. When the networks take compact graphs
     (``AgentNetworks.compact_graphs``), the one-subnet agents (0..3) get theirs
-    (``obs_graph.compact_graph``): the same outputs, with a third of the host-level work. Outputs
-    must have a leading agent axis (they are concatenated back in agent order).
+    (``obs_graph.compact_graph``): the same outputs, with a third of the host-level work
+    (:func:`split_agents`).
     """
-    if not (networks.compact_graphs and networks.observation == "graph"):
-        return jax.vmap(fn)(params, views, *args)
-    n = len(G.COMPACT_AGENTS)
-    head = functools.partial(jax.tree.map, lambda x: x[:n])
-    tail = functools.partial(jax.tree.map, lambda x: x[n:])
-    compact = jax.vmap(jax.vmap(G.compact_graph))(head(views))
-    small = jax.vmap(fn)(head(params), compact, *map(head, args))
-    big = jax.vmap(fn)(tail(params), tail(views), *map(tail, args))
-    return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), small, big)
+    def fn_for(compact):
+        return (lambda p, v, *a: fn(p, jax.vmap(G.compact_graph)(v), *a)) if compact else fn
+
+    return split_agents(networks, fn_for, params, views, *args)
 
 
 def search_agents(networks: AgentNetworks, search, params, views, valid, keys, train: bool):

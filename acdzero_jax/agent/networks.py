@@ -20,9 +20,8 @@ touching ``search.py`` or ``train.py``:
   latent state, the reward head ``R(s, a)`` predicts the (scaled) reward of the decision.
 * ``host_head(params, keys, latent) -> f32[48]`` (optional, ``None`` if the networks have none):
   one logit per host node of the target layout, read only by training's auxiliary red-presence
-  loss (``TrainConfig.red_probe_coef``; on the unrolled latents too with ``red_probe_unroll``);
-  search and deployment never call it. The default head reads ``latent`` only with
-  ``NetworkConfig.host_head_latent``.
+  loss (``AuxConfig.red_probe_coef``); search and deployment never call it. The default head
+  ignores ``latent`` (a fork's may read it).
 
 The actor ``pi_theta`` used by PPO and at deployment is ``predict(represent(obs))`` -- the root
 prior -- and the critic is its value: actor, critic and search share ``h`` (one representation
@@ -75,21 +74,15 @@ class NetworkConfig:
     # runs are dominated by compilation
     compact_graphs: bool = True
     # a linear head on the host keys giving one logit per host node (``AgentNetworks.host_head``),
-    # trained only by the auxiliary red-presence loss (``TrainConfig.red_probe_coef``, which turns
+    # trained only by the auxiliary red-presence loss (``AuxConfig.red_probe_coef``, which turns
     # it on); target-layout representations ("gnn", "gcn") only
     host_head: bool = False
-    # the host head also reads the latent state: logit_i = w . key_i + b + <U latent, key_i> / sqrt(K),
-    # so the latent unroll can be trained to predict which hosts hold red after the actions taken
-    # (``TrainConfig.red_probe_unroll``, which turns it on)
-    host_head_latent: bool = False
     # the graph observation version the network reads (obs_graph.OBS_VERSIONS; configs saved
     # before this field existed read version 2, ``config.from_dict``)
     obs_version: int = G.OBS_VERSION
 
     def __post_init__(self):
         G.check_version(self.obs_version)
-        if self.host_head_latent and not self.host_head:
-            raise ValueError("NetworkConfig.host_head_latent needs host_head")
         if self.host_head and self.representation == "mlp":
             raise ValueError("NetworkConfig.host_head needs one key per host (representation 'gnn' or 'gcn'); "
                              "the flat MLP has one key per action")
@@ -445,8 +438,6 @@ class ACDZeroNet(nn.Module):
         self.prediction = Prediction(self.cfg)
         if self.cfg.host_head:
             self.host_logit = nn.Dense(1)
-        if self.cfg.host_head_latent:
-            self.host_query = nn.Dense(self.cfg.key)
 
     def __call__(self, obs):  # used for init: touches every submodule
         root = self.representation(obs)
@@ -460,11 +451,8 @@ class ACDZeroNet(nn.Module):
         _check_key_rows(keys)
         if keys.shape[0] != N_TARGETS:
             raise ValueError("the host head reads target-layout keys (one per host node)")
-        hosts = keys[:G.N_HOST]
-        logits = self.host_logit(hosts)[:, 0]
-        if self.cfg.host_head_latent:
-            logits = logits + hosts @ self.host_query(latent) / jnp.sqrt(hosts.shape[-1])
-        return logits
+        del latent  # the default head reads the host keys only
+        return self.host_logit(keys[:G.N_HOST])[:, 0]
 
     def represent(self, obs):
         return self.representation(obs)

@@ -10,7 +10,6 @@ end closes pending transitions as terminal.
 """
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, NamedTuple
 
 import flax.linen as nn
@@ -20,27 +19,16 @@ import optax
 from flax import struct
 
 from acdzero_jax.agent.agents import summary_messages
+from acdzero_jax.config import DQNConfig
 from acdzero_jax.envs.cc4 import CC4Config, CC4Env
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import obs_graph as G
 from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZE, flat_observation
 from acdzero_jax.envs.cc4.wrappers import VecCC4
 from acdzero_jax.agent.search import masked_logits
+from acdzero_jax.training.trainer import Trainer, scan_updates
 
 A = G.N_GRAPH_ACTIONS
-
-
-@dataclasses.dataclass(frozen=True)
-class DQNConfig:
-    buffer_size: int = 50_000  # decisions per agent
-    batch_size: int = 128
-    learning_starts: int = 2_000  # env-steps before the first gradient step
-    train_every: int = 1  # env-steps (x n_envs) between gradient steps
-    target_period: int = 2_000  # env-steps between target-network copies
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    eps_fraction: float = 0.3
-    hidden: int = 128
 
 
 class QNet(nn.Module):
@@ -80,7 +68,7 @@ class DQNState:
 
 
 def make_dqn_train(cfg, env: CC4Env | None = None):
-    """``(init, update)`` for DQN; ``cfg`` is a TrainConfig with ``algo == 'dqn_flat'``."""
+    """DQN's :class:`Trainer` (``init``, ``update``, ``train``); ``cfg`` is a TrainConfig with ``algo == 'dqn_flat'``."""
     d: DQNConfig = cfg.dqn
     E, T = cfg.n_envs, cfg.rollout_steps
     vec = VecCC4(env or CC4Env(CC4Config(red_team=cfg.red_team)), E)
@@ -202,7 +190,7 @@ def make_dqn_train(cfg, env: CC4Env | None = None):
                         "epsilon": eps, "buffer": st.buffer.size.mean()})
         return st.replace(params=params, opt_state=opt_state, target=target, key=key, update=st.update + 1), metrics
 
-    return init, update
+    return Trainer(config=cfg, init=init, update=update, train=scan_updates(init, update, cfg.n_updates), tx=tx)
 
 
 def dqn_policy(cfg, params):

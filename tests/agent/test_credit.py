@@ -1,4 +1,4 @@
-"""Training signals beside the team reward (zone credit, red-presence shaping), the reference
+"""Training signals beside the team reward (red-presence shaping), the reward's decomposition, the reference
 policies that bound a defender (the blind floor, the alert heuristic) and the blinding used to
 check that a defender reads its alerts."""
 import chex
@@ -9,7 +9,8 @@ import pytest
 
 from acdzero_jax.envs.cc4 import CC4Env, actions as A, constants as C, policies
 from acdzero_jax.envs.cc4.rollout import blind_observation, blinded, policy_from_reference
-from acdzero_jax.training.ppo import TrainConfig, credited_reward, red_potential, zone_reward
+from acdzero_jax.config import AuxConfig
+from acdzero_jax.training.ppo import red_potential
 
 UNDEFENDED = ~C.BLUE_ZONE.any(0)  # contractor network, internet
 
@@ -36,23 +37,12 @@ def random_play():
 
 def test_zone_rewards_and_undefended_penalties_add_up_to_the_team_reward(random_play):
     _, ts = random_play
-    zone = np.asarray(zone_reward(ts.extras))  # [T, 5]
+    # each agent's share: the penalties of its own subnets plus its own Restore costs
+    zone = np.asarray(ts.extras.reward_by_type.sum(-2)) @ C.BLUE_ZONE.T + np.asarray(ts.extras.restore_cost_by_agent)
     rest = np.asarray(ts.extras.reward_by_type.sum(-2))[:, UNDEFENDED].sum(-1)
     np.testing.assert_allclose(zone.sum(-1) + rest, np.asarray(ts.reward), atol=1e-5)
     assert float(np.asarray(ts.extras.restore_cost_by_agent).sum()) < 0  # random play restores
     np.testing.assert_allclose(np.asarray(ts.extras.restore_cost_by_agent).sum(-1), np.asarray(ts.extras.restore_cost))
-
-
-def test_credited_reward_interpolates_between_team_and_zone(random_play):
-    _, ts = random_play
-    team = credited_reward(ts.reward, ts.extras, 1.0)
-    chex.assert_shape(team, (60, 5))
-    np.testing.assert_array_equal(np.asarray(team), np.broadcast_to(np.asarray(ts.reward)[:, None], (60, 5)))
-    np.testing.assert_allclose(np.asarray(credited_reward(ts.reward, ts.extras, 0.0)),
-                               np.asarray(zone_reward(ts.extras)))
-    mix = credited_reward(ts.reward, ts.extras, 0.25)
-    np.testing.assert_allclose(np.asarray(mix), 0.25 * np.asarray(team) + 0.75 * np.asarray(zone_reward(ts.extras)),
-                               atol=1e-5)
 
 
 def test_red_potential_counts_each_agents_red_hosts(random_play):
@@ -70,11 +60,9 @@ def test_red_potential_counts_each_agents_red_hosts(random_play):
     assert not np.asarray(red_potential(last)).any(), "terminal potential is 0"
 
 
-def test_bad_credit_settings_are_rejected():
-    with pytest.raises(ValueError, match="team_credit"):
-        TrainConfig(team_credit=1.5)
+def test_bad_shaping_settings_are_rejected():
     with pytest.raises(ValueError, match="red_shaping"):
-        TrainConfig(red_shaping=-1.0)
+        AuxConfig(red_shaping=-1.0)
 
 
 def test_blind_recover_removes_or_restores_own_hosts_when_idle_only(random_play):

@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from acdzero_jax.config import TRAIN_PRESETS
+from acdzero_jax.config import TRAIN_PRESETS, AuxConfig, CapacityConfig, PPOConfig
 from acdzero_jax.agent.networks import NETWORK_PRESETS
-from acdzero_jax.training.ppo import (TrainConfig, cosine_distance, distill_kl, learning_rate, lookup_samples,
-                               make_train, map_batch, ppo_clip_loss, semi_mdp_gae, unroll_targets)
+from acdzero_jax.training.ppo import (TrainConfig, distill_kl, learning_rate, make_train, map_batch, ppo_clip_loss,
+                                      semi_mdp_gae, unroll_targets)
 
 
 class TestLossPieces(chex.TestCase):
@@ -60,25 +60,6 @@ class TestLossPieces(chex.TestCase):
         assert not bool(oks[:, 1, 0, 0].any())  # not a decision point
 
     @chex.variants(with_jit=True, without_jit=True)
-    def test_lookup_samples_and_cosine_distance_hand_computed(self):
-        latent = jnp.array([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]])
-        sample_id = jnp.array([10, 11, 12])
-        lookup = self.variant(lookup_samples)
-        found, target = lookup(sample_id, jnp.array([12, 99, 10]), latent)
-        np.testing.assert_array_equal(np.asarray(found), [True, False, True])
-        np.testing.assert_allclose(np.asarray(target), [[3.0, 3.0], [0.0, 0.0], [1.0, 0.0]])
-        labels = jnp.array([[True, False], [False, False], [True, True]])  # bool rows stay bool
-        _, rows = lookup(sample_id, jnp.array([12, 99, 10]), labels)
-        chex.assert_type(rows, bool)
-        np.testing.assert_array_equal(np.asarray(rows), [[True, True], [False, False], [True, False]])
-        d = self.variant(cosine_distance)(jnp.array([[2.0, 0.0], [1.0, 1.0], [1.0, 0.0]]),
-                                          jnp.array([[5.0, 0.0], [-1.0, -1.0], [0.0, 3.0]]))
-        np.testing.assert_allclose(np.asarray(d), [0.0, 2.0, 1.0], atol=1e-6)
-        # the target carries no gradient to the encoder's latent
-        g = jax.grad(lambda z: lookup_samples(sample_id, jnp.array([12, 99, 10]), z)[1].sum())(latent)
-        np.testing.assert_array_equal(np.asarray(g), 0.0)
-
-    @chex.variants(with_jit=True, without_jit=True)
     def test_ppo_and_distillation_losses_hand_computed(self):
         ppo = self.variant(functools.partial(ppo_clip_loss, eps=0.2))
         kl = self.variant(distill_kl)
@@ -95,7 +76,8 @@ class TestLossPieces(chex.TestCase):
 
 # the CLI's smoke preset exactly, so tests/test_cli.py's smoke runs reuse these compilations (persistent cache)
 SMOKE = TRAIN_PRESETS["smoke"]
-INIT, UPDATE, TRAIN = make_train(SMOKE)
+TRAIN = make_train(SMOKE)
+INIT, UPDATE = TRAIN.init, TRAIN.update
 UPDATE_J = jax.jit(chex.assert_max_traces(UPDATE, n=1))
 
 
@@ -135,7 +117,7 @@ def test_linear_learning_rate_reaches_zero_at_the_end_of_the_run():
     runner, batch, _ = jax.jit(TRAIN.collect)(runner)
 
     def moved_after_the_run(config):
-        _, _, train = make_train(config)
+        train = make_train(config)
         params = runner.params
         opt_state = jax.vmap(train.tx.init)(params)
         opt = jax.jit(train.optimise)
@@ -157,7 +139,7 @@ def test_vmap_over_agents_equals_each_agent_alone():
                    per_agent=lambda x: x.reshape(x.shape[:1] + (-1,) + x.shape[3:]),
                    unroll=lambda x: x.reshape(x.shape[:2] + (-1,)))
     # with compact graphs, the gradient splits agents 0..3 (compact) from agent 4 (full graph)
-    _, _, compact = make_train(dataclasses.replace(SMOKE, net=dataclasses.replace(SMOKE.net, compact_graphs=True)))
+    compact = make_train(dataclasses.replace(SMOKE, net=dataclasses.replace(SMOKE.net, compact_graphs=True)))
     grads, _ = jax.jit(compact.grad_fn)(runner.params, mb)
     one = jax.jit(jax.grad(TRAIN.loss_fn, has_aux=True), static_argnums=1)
     for i in (0, 4):
@@ -169,14 +151,14 @@ def test_vmap_over_agents_equals_each_agent_alone():
 
 def test_capacity_updates_against_the_full_batch_update():
     # one epoch, one minibatch: leaving out only busy (zero-weight) samples changes nothing
-    full_cfg = dataclasses.replace(SMOKE, n_minibatches=1)
-    _, _, full = make_train(full_cfg)
+    full_cfg = dataclasses.replace(SMOKE, ppo=PPOConfig(n_epochs=1, n_minibatches=1))
+    full = make_train(full_cfg)
     runner = jax.jit(INIT)(jax.random.key(5))
     runner, batch, _ = jax.jit(full.collect)(runner)
     dec = np.asarray(batch.decision).reshape(5, -1)  # [5, T * E]
     most, n = int(dec.sum(1).max()), dec.shape[1]
     assert most < n, "every sample is a decision: nothing to compact (choose another seed)"
-    _, _, compact = make_train(dataclasses.replace(full_cfg, update_capacity=(most + 0.5) / n))
+    compact = make_train(dataclasses.replace(full_cfg, capacity=CapacityConfig(update=(most + 0.5) / n)))
     key = jax.random.key(6)
     full_opt = jax.jit(full.optimise)
     p1, _, m1 = full_opt(runner.params, runner.opt_state, batch, key)
@@ -185,14 +167,15 @@ def test_capacity_updates_against_the_full_batch_update():
     np.testing.assert_allclose(float(m2["loss"]), float(m1["loss"]), rtol=1e-4)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-6), p1, p2)
     # below the decision count, some decisions are left out of the epoch (and reported)
-    _, _, small = make_train(dataclasses.replace(SMOKE, update_capacity=0.25))
+    small = make_train(dataclasses.replace(SMOKE, capacity=CapacityConfig(update=0.25)))
     p3, _, m3 = jax.jit(small.optimise)(runner.params, runner.opt_state, batch, key)
     expected = np.maximum(dec.sum(1) - int(np.ceil(0.25 * n / 2) * 2), 0).sum() / dec.sum()
     np.testing.assert_allclose(float(m3["update_dropped_frac"]), expected, rtol=1e-6)
     chex.assert_tree_all_finite(p3)
     # update_overflow="full": decisions-only minibatches when every agent's decisions fit, the whole
     # minibatch otherwise (here: agent 0 deciding at every step); either way the full update
-    _, _, exact = make_train(dataclasses.replace(full_cfg, update_capacity=(most + 0.5) / n, update_overflow="full"))
+    exact = make_train(dataclasses.replace(full_cfg, capacity=CapacityConfig(update=(most + 0.5) / n,
+                                                                          update_overflow="full")))
     exact_opt = jax.jit(exact.optimise)
     overflowing = batch._replace(decision=batch.decision.at[0].set(True))
     for b, full_frac in ((batch, 0.0), (overflowing, 1.0)):
@@ -206,9 +189,9 @@ def test_capacity_updates_against_the_full_batch_update():
 
 def test_overflow_modes_are_validated():
     with pytest.raises(ValueError, match="update_overflow"):
-        TrainConfig(update_overflow="skip")
+        CapacityConfig(update_overflow="skip")
     with pytest.raises(ValueError, match="search_overflow"):
-        TrainConfig(search_overflow="skip")
+        CapacityConfig(search_overflow="skip")
 
 
 @pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo"])
@@ -220,9 +203,9 @@ def test_baselines_pick_their_representation(algo):
 @pytest.mark.parametrize("algo", ["ppo_flat", "gcn_ppo"])
 def test_swapping_the_representation_trains(algo):
     cfg = dataclasses.replace(SMOKE, algo=algo)
-    init, update, _ = make_train(cfg)
-    runner = jax.jit(init)(jax.random.key(3))
-    runner, m = jax.jit(update)(runner)
+    tr = make_train(cfg)
+    runner = jax.jit(tr.init)(jax.random.key(3))
+    runner, m = jax.jit(tr.update)(runner)
     chex.assert_tree_all_finite(runner.params)
     assert cfg.resolved().net.representation == {"ppo_flat": "mlp", "gcn_ppo": "gcn"}[algo]
 
@@ -240,9 +223,9 @@ def test_custom_networks_can_be_passed_in():
 
     custom = AgentNetworks(observation=base.observation, init=base.init, represent=represent, predict=base.predict,
                            dynamics=base.dynamics, config=base.config)
-    init, update, _ = make_train(SMOKE, networks=custom)
-    runner = jax.eval_shape(init, jax.random.key(4))  # tracing is enough to see which functions run
-    jax.eval_shape(update, runner)
+    tr = make_train(SMOKE, networks=custom)
+    runner = jax.eval_shape(tr.init, jax.random.key(4))  # tracing is enough to see which functions run
+    jax.eval_shape(tr.update, runner)
     assert calls  # the training code went through the fork's function
 
 
@@ -250,9 +233,11 @@ def test_config_validation():
     with pytest.raises(ValueError, match="algo"):
         TrainConfig(algo="sac")
     with pytest.raises(ValueError, match="divisible"):
-        TrainConfig(n_envs=5, n_minibatches=2)
-    with pytest.raises(ValueError, match="update_capacity"):
-        TrainConfig(update_capacity=0.0)
+        TrainConfig(n_envs=5, ppo=PPOConfig(n_minibatches=2))
+    with pytest.raises(ValueError, match="CapacityConfig.update"):
+        CapacityConfig(update=0.0)
+    with pytest.raises(ValueError, match="n_epochs"):
+        PPOConfig(n_epochs=0)
     with pytest.raises(ValueError, match="ablations"):
         TrainConfig(algo="ppo_flat", ablate="no_distill")
     r = TrainConfig(ablate="fixed_c1").resolved()
@@ -291,91 +276,18 @@ def _metric_over_steps(train, runner, batch, name, n=6):
 
 def test_red_probe_coef_trains_the_host_head_and_leaves_the_default_networks_alone():
     assert not SMOKE.resolved().net.host_head
-    cfg = dataclasses.replace(SMOKE, red_probe_coef=1.0)
+    cfg = dataclasses.replace(SMOKE, aux=AuxConfig(red_probe_coef=1.0))
     assert cfg.resolved().net.host_head
-    init, _, train = make_train(cfg)
-    runner = jax.jit(init)(jax.random.key(2))
+    train = make_train(cfg)
+    runner = jax.jit(train.init)(jax.random.key(2))
     runner, batch, _ = jax.jit(train.collect)(runner)
     assert batch.red_label.shape == (5, SMOKE.rollout_steps, SMOKE.n_envs, 48)
     probe, _ = _metric_over_steps(train, runner, batch, "red_probe")
     assert probe[-1] < probe[0], probe
     with pytest.raises(ValueError, match="red_probe_coef"):
-        TrainConfig(algo="ppo_flat", red_probe_coef=1.0)
+        TrainConfig(algo="ppo_flat", aux=AuxConfig(red_probe_coef=1.0))
     with pytest.raises(ValueError, match="host_head"):
         NETWORK_PRESETS["smoke"].__class__(representation="mlp", host_head=True)
-
-
-def test_consistency_loss_finds_every_target_and_trains_the_model():
-    """``consistency_coef``: in whole-environment minibatches every chain decision inside the rollout
-    is a sample of the minibatch (coverage 1), each target is the same agent's next decision in the
-    same environment, and optimising lowers the consistency term."""
-    cfg = dataclasses.replace(SMOKE, consistency_coef=1.0)
-    init, _, train = make_train(cfg)
-    runner = jax.jit(init)(jax.random.key(4))
-    runner, batch, _ = jax.jit(train.collect)(runner)
-    T, E = SMOKE.rollout_steps, SMOKE.n_envs
-    ids = np.asarray(batch.sample_id)  # [5, T, E]
-    np.testing.assert_array_equal(ids[0], np.arange(T)[:, None] * E + np.arange(E)[None, :])
-    nxt, ok, dec = np.asarray(batch.unroll_next[:, 0]), np.asarray(batch.unroll_valid[:, 0]), np.asarray(batch.decision)
-    assert ok.any() and (nxt[ok] < T * E).all() and (nxt[~ok] >= T * E).all()
-    a, t, e = np.nonzero(ok)
-    assert (nxt[a, t, e] % E == e).all() and (nxt[a, t, e] // E > t).all()
-    assert dec[a, nxt[a, t, e] // E, e].all()  # the target is that agent's decision point
-    cons, m = _metric_over_steps(train, runner, batch, "consistency")
-    assert float(m["consistency_coverage"]) == 1.0
-    assert cons[-1] < cons[0], cons
-    assert "consistency" not in jax.jit(TRAIN.optimise)(runner.params, runner.opt_state, batch, jax.random.key(0))[2]
-    for bad in (dict(consistency_coef=-1.0), dict(consistency_coef=1.0, unroll_steps=0),
-                dict(consistency_coef=1.0, algo="gcn_ppo")):
-        with pytest.raises(ValueError, match="consistency_coef"):
-            TrainConfig(**bad)
-
-
-def test_red_probe_unroll_trains_the_latent_host_head_along_the_unroll():
-    """``red_probe_unroll``: the host head reads the latent (new parameters, the keys-only head's
-    params unchanged in shape), the unrolled latents learn the next decisions' red labels, and the
-    option needs the root term and an unroll."""
-    cfg = dataclasses.replace(SMOKE, red_probe_coef=1.0, red_probe_unroll=True)
-    net = cfg.resolved().net
-    assert net.host_head and net.host_head_latent
-    init, _, train = make_train(cfg)
-    runner = jax.jit(init)(jax.random.key(2))
-    keys_only = jax.jit(make_train(dataclasses.replace(SMOKE, red_probe_coef=1.0))[0])(jax.random.key(2))
-    extra = set(jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(runner.params)[0]) - \
-        set(jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(keys_only.params)[0])
-    assert extra and all("host_query" in p for p in extra)
-    # the head's output depends on the latent
-    p0 = jax.tree.map(lambda x: x[0], runner.params)
-    from acdzero_jax.agent.networks import N_TARGETS
-    keys = jnp.ones((N_TARGETS, net.key))
-    h = train.networks.host_head
-    assert not np.allclose(h(p0, keys, jnp.zeros(net.latent)), h(p0, keys, jnp.ones(net.latent)))
-    runner, batch, _ = jax.jit(train.collect)(runner)
-    unroll, _ = _metric_over_steps(train, runner, batch, "red_probe_unroll")
-    assert unroll[-1] < unroll[0] and np.isfinite(unroll).all(), unroll
-    for bad in (dict(red_probe_unroll=True), dict(red_probe_coef=1.0, red_probe_unroll=True, unroll_steps=0)):
-        with pytest.raises(ValueError, match="red_probe_unroll"):
-            TrainConfig(**bad)
-    with pytest.raises(ValueError, match="host_head_latent"):
-        NETWORK_PRESETS["smoke"].__class__(host_head_latent=True)
-
-
-def test_value_target_search_changes_only_the_value_targets():
-    """``value_target="search"``: the same rollout (acting does not read it) gives the same
-    advantages and other lambda-returns as targets, bootstrapped on the search's root values."""
-    runner = jax.jit(INIT)(jax.random.key(8))
-    _, base, _ = jax.jit(TRAIN.collect)(runner)
-    _, _, search = make_train(dataclasses.replace(SMOKE, value_target="search"))
-    _, batch, _ = jax.jit(search.collect)(runner)
-    dec = np.asarray(base.decision)
-    np.testing.assert_array_equal(np.asarray(batch.action), np.asarray(base.action))
-    np.testing.assert_allclose(np.asarray(batch.advantage), np.asarray(base.advantage), rtol=1e-6)
-    t0, t1 = np.asarray(base.target)[dec], np.asarray(batch.target)[dec]
-    assert np.isfinite(t1).all() and not np.allclose(t0, t1)
-    with pytest.raises(ValueError, match="value_target"):
-        TrainConfig(ablate="no_mcts", value_target="search")
-    with pytest.raises(ValueError, match="value_target"):
-        TrainConfig(value_target="mcts")
 
 
 def test_teacher_coef_distils_the_analyse_restore_loop_and_anneals_to_zero():
@@ -384,9 +296,10 @@ def test_teacher_coef_distils_the_analyse_restore_loop_and_anneals_to_zero():
     from 1 to 0 over ``teacher_anneal`` of the updates."""
     from acdzero_jax.training.ppo import teacher_target
 
-    cfg = dataclasses.replace(SMOKE, teacher_coef=5.0, teacher_anneal=0.5, total_env_steps=SMOKE.steps_per_update * 4)
-    init, _, train = make_train(cfg)
-    runner = jax.jit(init)(jax.random.key(3))
+    cfg = dataclasses.replace(SMOKE, aux=AuxConfig(teacher_coef=5.0, teacher_anneal=0.5),
+                              total_env_steps=SMOKE.steps_per_update * 4)
+    train = make_train(cfg)
+    runner = jax.jit(train.init)(jax.random.key(3))
     runner, batch, _ = jax.jit(train.collect)(runner)
     assert float(batch.teacher_scale) == 1.0
     kl, _ = _metric_over_steps(train, runner, batch, "kl_teacher")
@@ -400,4 +313,4 @@ def test_teacher_coef_distils_the_analyse_restore_loop_and_anneals_to_zero():
     np.testing.assert_allclose(tgt.sum(-1), 1.0, rtol=1e-6)
     assert not (tgt > 0)[~np.asarray(batch.valid[4, 0])].any()
     with pytest.raises(ValueError, match="teacher_coef"):
-        TrainConfig(teacher_coef=-1.0)
+        AuxConfig(teacher_coef=-1.0)
