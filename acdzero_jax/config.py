@@ -260,11 +260,19 @@ TRAIN_PRESETS["cpu-fast"] = dataclasses.replace(
 # (~1 h on 2 cores alone; the 30 % PPO warm-up is then 900k env-steps).
 TRAIN_PRESETS["cpu-long"] = dataclasses.replace(TRAIN_PRESETS["cpu"], aux=AuxConfig(red_shaping=1.0),
                                                 total_env_steps=3_000_192)
-# "strong": the recipe (`make train`; called "cpu-strong" until 2026-12-20, its checkpoints
-# `results/checkpoints/cpu_long_probe-*`): `cpu-long` with the auxiliary red-presence loss
-# (``aux.red_probe_coef`` 1.0, training only). -247, -276 and -283 on eval seed 12345 for seeds 0,
-# 1 and 2, the snapshot chosen on validation seeds within 2 h of training (RESULTS.md).
-TRAIN_PRESETS["strong"] = dataclasses.replace(TRAIN_PRESETS["cpu-long"], aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0))
+# "cpu-long-probe": `cpu-long` with the auxiliary red-presence loss (``aux.red_probe_coef`` 1.0,
+# training only); the recipe until 2026-12-20 (called "cpu-strong", then "strong"; its checkpoints
+# `results/checkpoints/cpu_long_probe-*`): -247, -276 and -283 on eval seed 12345 for seeds 0, 1
+# and 2, the snapshot chosen on validation seeds within 2 h of training (RESULTS.md).
+TRAIN_PRESETS["cpu-long-probe"] = dataclasses.replace(TRAIN_PRESETS["cpu-long"],
+                                                      aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0))
+# "strong": the recipe (`make train`): `cpu-long-probe` distilling the Analyse -> Restore loop into
+# the actor (``aux.teacher_coef`` 1.0, annealed to 0 over the first half). It reaches the loop's
+# level within ~15 minutes on 2 cores; once the teacher's weight falls below ~0.2 (~1.2M env-steps)
+# PPO drifts away from it and the score collapses (RESULTS.md, levers a and b), so its policy is
+# the snapshot chosen on a validation seed (``cc4_train --validate``, ``experiments.time_to_score``).
+TRAIN_PRESETS["strong"] = dataclasses.replace(
+    TRAIN_PRESETS["cpu-long-probe"], aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0, teacher_coef=1.0))
 
 GROUPS = ("net", "search", "ppo", "capacity", "aux", "dqn")
 # the flat names of the fields before they were grouped (configs saved before 2026-12-20, and

@@ -145,6 +145,8 @@ def eval_parser(description: str = "Evaluate a checkpoint (or a reference policy
     p.add_argument("--greedy", action="store_true", help="the actor takes its argmax instead of sampling")
     p.add_argument("--blind", action="store_true",
                    help="blind the policy: no event bits, no alert memory, no messages (rollout.blind_observation)")
+    p.add_argument("--hide-analyse", action="store_true",
+                   help="hide what the policy's own Analyses found (rollout.unanalysed_observation)")
     p.add_argument("--red", choices=list(RED_TEAMS), default="fsm",
                    help="red agent class: fsm = FiniteStateRedAgent (official), discovery_fsm = DiscoveryFSRed, "
                         "sleep = SleepAgent, random_select = RandomSelectRedAgent")
@@ -160,8 +162,8 @@ def eval_parser(description: str = "Evaluate a checkpoint (or a reference policy
 def check_eval_args(p: argparse.ArgumentParser, a):
     if a.episodes < 1:
         p.error("--episodes must be >= 1")
-    if a.blind and a.env != "jax":
-        p.error("--blind runs on the embedded simulator only (--env jax)")
+    if (a.blind or a.hide_analyse) and a.env != "jax":
+        p.error("--blind and --hide-analyse run on the embedded simulator only (--env jax)")
     check_search_args(p, a)
     return a
 
@@ -185,6 +187,10 @@ def load_policy(args):
         from acdzero_jax.envs.cc4.rollout import blinded
 
         act, title = blinded(act), title + " [blinded]"
+    if args.hide_analyse:
+        from acdzero_jax.envs.cc4.rollout import unanalysed
+
+        act, title = unanalysed(act), title + " [Analyse results hidden]"
     return act, info, title
 
 
@@ -225,7 +231,8 @@ def evaluate_and_write(args, command: str) -> int:
         print(f"wrote {len(paths)} episode records to {args.record}/ (view: python -m experiments.cc4_view "
               f"--record {paths[0]} --out episode.html)")
     report.update({"env": args.env, "seed": args.seed, "search": args.search,
-                   "search_explore": args.search_explore, "search_set": list(args.search_set), "greedy": args.greedy, "blind": args.blind, "red": args.red,
+                   "search_explore": args.search_explore, "search_set": list(args.search_set), "greedy": args.greedy, "blind": args.blind,
+                   "hide_analyse": args.hide_analyse, "red": args.red,
                    "source": args.checkpoint or f"policy:{args.policy}",
                    "algo": info.get("algo", args.policy), "ablate": info.get("ablate", ""),
                    "command": command})

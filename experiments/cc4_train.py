@@ -208,7 +208,8 @@ class Validator:
     """Scores each snapshot as it is written: the official protocol (actor, sampling) on ``episodes``
     episodes of the validation seed, one compilation for the run (the parameters are an argument).
     Appends ``{snapshot, update, env_steps, train_seconds, score, score_se, episodes, seed}`` to
-    ``validation.jsonl``, the rows ``experiments.time_to_score`` would compute for the same seed."""
+    ``validation.jsonl``, the rows ``experiments.time_to_score`` would compute for the same seed, and
+    keeps the best row so far in ``validation_best.json`` (the snapshot to deploy)."""
 
     def __init__(self, out: Path, episodes: int, seed: int, start_update: int):
         self.path, self.episodes, self.seed, self.runner = out / "validation.jsonl", episodes, seed, None
@@ -235,6 +236,9 @@ class Validator:
                "episodes": len(scores), "seed": self.seed, "seconds": time.time() - t0}
         with self.path.open("a") as f:
             f.write(json.dumps(row) + "\n")
+        rows = [json.loads(line) for line in self.path.read_text().splitlines() if line.strip()]
+        best = max(rows, key=lambda r: r["score"])
+        (self.path.parent / "validation_best.json").write_text(json.dumps(best, indent=1))
         return row
 
 

@@ -104,7 +104,7 @@ class ACDZeroWrapper(EnterpriseMAE):
 class Submission:
     NAME: str = "acdzero-jax"
     TEAM: str = "acdzero-jax"
-    TECHNIQUE: str = "ACDZero: graph-network actor distilled from latent MCTS (JAX)"
+    TECHNIQUE: str = "ACDZero: graph-network actor, PPO + latent-MCTS distillation from an Analyse-Restore teacher (JAX)"
     AGENTS: dict[str, BaseAgent] = {f"blue_agent_{i}": ACDZeroAgent(i) for i in range(5)}
 
     def wrap(env: CybORG):

@@ -177,6 +177,8 @@ def test_snapshots_validation_and_time_to_score(tmp_path, capsys):
     val = [json.loads(line) for line in (run / "validation.jsonl").read_text().splitlines()]
     assert [v["snapshot"] for v in val] == snaps and [v["seed"] for v in val] == [3, 3]
     assert [v["score"] for v in val] == [p["score"] for p in points]  # the same protocol, the same episodes
+    best = json.loads((run / "validation_best.json").read_text())
+    assert best["score"] == max(v["score"] for v in val)
     assert json.loads((run / "config.json").read_text())["saving"]["validate"] == 1
     reach = rep["runs"]["run"]["first_reaching"]
     assert reach["-1000000000.0"]["snapshot"] == "u000001" and reach["0.0"] is None
@@ -215,6 +217,14 @@ def test_reference_policies_and_blinding_from_the_command_line(tmp_path):
         assert rep["algo"] == extra[1] and rep["blind"] == ("--blind" in extra) and rep["score_mean"] < 0
     with pytest.raises(SystemExit):
         cc4_eval.parse_args(["--policy", "sleep", "--blind", "--env", "cyborg"])
+    # without what its Analyses found, the Analyse -> Restore loop never Restores
+    out = tmp_path / "h.json"
+    assert cc4_eval.main(["--policy", "analyse_restore", "--hide-analyse", "--episodes", "1", "--batch", "1",
+                          "--out", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert rep["hide_analyse"] and rep["breakdown"]["restore_cost"] == 0.0
+    with pytest.raises(SystemExit):
+        cc4_eval.parse_args(["--policy", "sleep", "--hide-analyse", "--env", "cyborg"])
 
 
 def test_other_red_teams_from_the_command_line(tmp_path, capsys):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-STRONG = sorted(glob.glob(os.path.join(ROOT, "results", "checkpoints", "cpu_long_probe-seed*")))
+PROBE = sorted(glob.glob(os.path.join(ROOT, "results", "checkpoints", "cpu_long_probe-seed*")))
+TEACHER = sorted(glob.glob(os.path.join(ROOT, "results", "checkpoints", "strong-seed*")))
 EPISODES, SEED = 30, 777
 
 
@@ -33,8 +34,11 @@ def blind_floor():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("run", STRONG, ids=os.path.basename)
+@pytest.mark.parametrize("run", PROBE, ids=os.path.basename)
 def test_a_strong_defender_reads_the_alerts(run, blind_floor):
+    """The previous recipe's defenders read their alerts. (The teacher recipe's do not: its actor
+    copies the Analyse -> Restore loop, which reads none; blinded, strong-seed0 scores as seeing on
+    seed 12345, -160.6 against -160.0 -- RESULTS.md. Its check is the next test's.)"""
     from acdzero_jax.envs.cc4.rollout import blinded
     from acdzero_jax.loading import load_act
 
@@ -45,5 +49,19 @@ def test_a_strong_defender_reads_the_alerts(run, blind_floor):
     assert _margin(seeing, blind_floor) > 2.0, (seeing.mean(), blind_floor.mean())
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("run", TEACHER, ids=os.path.basename)
+def test_a_strong_defender_reads_its_own_analyses(run):
+    """Without what its own Analyses found (the File nodes), the recipe's defender loses clearly."""
+    from acdzero_jax.envs.cc4.rollout import unanalysed
+    from acdzero_jax.loading import load_act
+
+    act, _ = load_act(run)
+    seeing, hidden = _scores(act), _scores(unanalysed(act))
+    assert _margin(seeing, hidden) > 2.0, (seeing.mean(), hidden.mean())
+
+
 def test_the_strong_checkpoints_are_committed():
-    assert len(STRONG) >= 3, "results/checkpoints/cpu_long_probe-seed* (the strong recipe's seeds) are missing"
+    assert len(PROBE) >= 3, "results/checkpoints/cpu_long_probe-seed* (the previous recipe's seeds) are missing"
+    assert os.path.isdir(os.path.join(ROOT, "results", "checkpoints", "strong-seed0")), \
+        "results/checkpoints/strong-seed0 (the recipe's best seed) is missing"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from acdzero_jax.envs.cc4 import CC4Env, actions as A, constants as C, policies
-from acdzero_jax.envs.cc4.rollout import blind_observation, blinded, policy_from_reference
+from acdzero_jax.envs.cc4.rollout import blind_observation, blinded, policy_from_reference, unanalysed_observation
 from acdzero_jax.config import AuxConfig
 from acdzero_jax.training.ppo import red_potential
 
@@ -194,3 +194,13 @@ def test_analyse_oldest_restore_is_analyse_restore_without_the_hosts_order():
     assert int(policies.analyse_oldest_restore(busy, busy.action_mask, jax.random.key(0))[1]) == A.SLEEP_INDEX[1]
     np.testing.assert_array_equal(target(found, found.action_mask),
                                   target(blind_observation(found), found.action_mask))
+
+
+def test_hiding_the_analyse_results_removes_the_files_and_nothing_else(random_play):
+    _, ts = random_play
+    obs = jax.tree.map(lambda x: x[30], ts.observation)
+    obs = obs.replace(found_cmd=jnp.ones_like(obs.found_cmd), found_esc=jnp.ones_like(obs.found_esc))
+    h = unanalysed_observation(obs)
+    assert not np.asarray(h.found_cmd).any() and not np.asarray(h.found_esc).any()
+    for name in ("t", "busy", "action", "action_mask", "analysed", "last_analysed", "proc_event", "last_proc"):
+        np.testing.assert_array_equal(np.asarray(getattr(h, name)), np.asarray(getattr(obs, name)))

@@ -52,6 +52,19 @@ def blinded(act: ActFn) -> ActFn:
     return lambda obs, key: act(blind_observation(obs), key)
 
 
+def unanalysed_observation(obs):
+    """``obs`` without what the agents' own Analyses returned: no ``cmd.sh`` / ``escalate.sh``
+    found on any host (the File nodes). When each Analyse ran stays (that is the agent's own
+    action). A defender that acts on its Analyses must score clearly worse on it
+    (``cc4_eval --hide-analyse``)."""
+    return obs.replace(found_cmd=jnp.zeros_like(obs.found_cmd), found_esc=jnp.zeros_like(obs.found_esc))
+
+
+def unanalysed(act: ActFn) -> ActFn:
+    """``act`` fed :func:`unanalysed_observation` at every step."""
+    return lambda obs, key: act(unanalysed_observation(obs), key)
+
+
 def run_episodes_chunked(env: CC4Env, act, seed: int, n_episodes: int, batch: int,
                          collect: Callable | None = None, log: Callable[[str], None] | None = print,
                          params: Any = None, runner: Callable | None = None):
