@@ -35,6 +35,8 @@ def parse_args(argv=None):
     add_search_args(p)
     p.add_argument("--greedy", action="store_true", help="the actor takes its argmax instead of sampling")
     p.add_argument("--blind", action="store_true", help="the policy without its alerts (rollout.blind_observation)")
+    p.add_argument("--hide-analyse", action="store_true",
+                   help="the policy without what its Analyses found (rollout.unanalysed_observation)")
     p.add_argument("--expect-algo", default=None)
     p.add_argument("--red", choices=["fsm"], default="fsm", help="red agents (the FiniteStateRedAgent)")
     p.add_argument("--out", required=True, help="the HTML page to write")
@@ -46,8 +48,8 @@ def parse_args(argv=None):
     if a.episodes < 1 or not 0 <= a.episode < a.episodes:
         p.error(f"--episode must be in [0, --episodes) (got {a.episode} of {a.episodes})")
     check_search_args(p, a)
-    if a.blind and a.env != "jax":
-        p.error("--blind runs on the embedded simulator only (--env jax)")
+    if (a.blind or a.hide_analyse) and a.env != "jax":
+        p.error("--blind and --hide-analyse run on the embedded simulator only (--env jax)")
     return a
 
 
