@@ -3,7 +3,8 @@
 Layout of a run folder::
 
     config.json          the TrainConfig (+ preset, seed) that made the run
-    metrics.jsonl        one JSON line per update (appended; truncated to the checkpoint on resume)
+    metrics.jsonl        one JSON line per update (appended; truncated to the checkpoint on resume;
+                         a finished run kept in ``results/`` may hold it gzipped, metrics.jsonl.gz)
     checkpoint/state.msgpack, checkpoint/meta.json   full RunnerState (params, optimiser, envs, key)
     policy.msgpack, policy.json                      stacked agent parameters + what they are
     learning_curve.png
@@ -15,6 +16,7 @@ before the field existed are version 1) and refuse to load under another.
 """
 from __future__ import annotations
 
+import gzip
 import json
 import os
 from pathlib import Path
@@ -28,6 +30,25 @@ FORMAT = "acdzero-jax/1"
 
 class CheckpointError(RuntimeError):
     pass
+
+
+def metrics_path(run_dir: str | Path) -> Path | None:
+    """The run's per-update metrics file (``metrics.jsonl``, else ``metrics.jsonl.gz``), or None."""
+    run_dir = Path(run_dir)
+    for name in ("metrics.jsonl", "metrics.jsonl.gz"):
+        if (run_dir / name).exists():
+            return run_dir / name
+    return None
+
+
+def read_metrics(run_dir: str | Path) -> list[dict]:
+    """The run's per-update metrics, one dict per update, from ``metrics.jsonl`` or its gzipped
+    form; ``[]`` when the run has none."""
+    path = metrics_path(run_dir)
+    if path is None:
+        return []
+    text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
 
 
 def obs_version(net) -> dict:

@@ -89,6 +89,9 @@ class CapacityConfig:
             raise ValueError(f"CapacityConfig.update_overflow must be 'drop' or 'full', got {self.update_overflow!r}")
 
 
+TEACHERS = ("analyse_oldest_restore", "analyse_alerted_restore")  # policies.TEACHER_TARGETS
+
+
 @dataclasses.dataclass(frozen=True)
 class AuxConfig:
     """Training-only signals beyond the paper's loss. Each reads something blue does not see at
@@ -110,12 +113,17 @@ class AuxConfig:
     red_probe_coef: float = 0.0
     # Teacher distillation (the paper's proposed next step, "pre-trained policies ... as priors"):
     # ``teacher_coef`` x KL(teacher || pi_theta) at the actor's decision points, on the states the
-    # actor visits (DAgger-style), where the teacher is ``policies.analyse_restore_target`` (the
-    # Analyse -> Restore loop in a permutation-invariant form, read from blue's view only). Its
-    # weight falls linearly to 0 over the first ``teacher_anneal`` of the updates, so PPO and the
-    # search then improve past the teacher rather than copy it.
+    # actor visits (DAgger-style), where the teacher is ``teacher``'s target distribution
+    # (``policies.TEACHER_TARGETS``; read from blue's view only): "analyse_oldest_restore", the
+    # Analyse -> Restore loop in a permutation-invariant form, or "analyse_alerted_restore", the
+    # loop Analysing first the hosts with an alert its last Analyse has not seen. Its
+    # weight falls linearly to ``teacher_floor`` over the first ``teacher_anneal`` of the updates,
+    # so PPO and the search then improve past the teacher rather than copy it. A floor above 0
+    # keeps a KL anchor to the teacher for the rest of the run (PPO regularised towards it).
     teacher_coef: float = 0.0
     teacher_anneal: float = 0.5
+    teacher_floor: float = 0.0
+    teacher: str = "analyse_oldest_restore"
 
     def __post_init__(self):
         for name in ("red_shaping", "red_probe_coef", "teacher_coef"):
@@ -123,6 +131,10 @@ class AuxConfig:
                 raise ValueError(f"AuxConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 < self.teacher_anneal <= 1.0:
             raise ValueError(f"AuxConfig.teacher_anneal must be in (0, 1], got {self.teacher_anneal}")
+        if self.teacher not in TEACHERS:
+            raise ValueError(f"AuxConfig.teacher must be one of {TEACHERS}, got {self.teacher!r}")
+        if not 0.0 <= self.teacher_floor <= 1.0:
+            raise ValueError(f"AuxConfig.teacher_floor must be in [0, 1], got {self.teacher_floor}")
 
 
 @dataclasses.dataclass(frozen=True)

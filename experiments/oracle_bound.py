@@ -19,6 +19,20 @@ rewards), is the bound's estimate: what choosing this one decision by a perfect 
 top candidates adds, the rest played by the actor. Mean, standard error and 95 % CI over the
 decisions; also the in-sample best (optimistic) and how often the best is the actor's most likely
 action. Reports the cost (env-steps, seconds). The evaluation seed 12345 is refused.
+
+Whole episodes decided that way (``--play N``)::
+
+    python -m experiments.oracle_bound --checkpoint results/checkpoints/strong-seed0 --play 4 \
+        --candidates 3 --rollouts 3 --horizon 15 --seed 777 --out results/oracle_bound/play-strong-seed0.json
+
+``N`` episodes in which, at every step, every idle agent's action is chosen by the look-ahead: its
+own sample and its ``--candidates`` most likely actions are each tried in ``--rollouts`` paired
+rollouts (the other agents acting as the actor, then all of them for ``--horizon`` steps), scored
+by their discounted return plus the critic's discounted value at the horizon (the checkpoint's
+gamma and reward scale), and the best mean is taken. The same episodes (the same reset and step
+keys) are also played by the actor alone; the report gives both scores and their paired
+difference, with the cost. Each agent looks ahead assuming the others follow the actor.
+``--candidates 0`` leaves only the actor's own sample, so both plays must agree exactly (a check).
 """
 from __future__ import annotations
 
@@ -41,13 +55,18 @@ def parse_args(argv=None):
     p.add_argument("--agents", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="whose decisions (0-4)")
     p.add_argument("--candidates", type=int, default=8, help="the actor's top-C actions tried at each decision")
     p.add_argument("--rollouts", type=int, default=8, help="paired rollouts per candidate in each of the two sets")
+    p.add_argument("--play", type=int, default=0, metavar="N",
+                   help="play N whole episodes deciding every step by look-ahead (instead of --episodes/--starts)")
+    p.add_argument("--horizon", type=int, default=15, help="with --play: steps of each look-ahead rollout")
     p.add_argument("--seed", type=int, default=777)
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
     if a.seed == EVAL_SEED:
         p.error(f"--seed {EVAL_SEED} is the evaluation seed of the reported tables; use a validation seed")
-    if a.episodes < 1 or a.candidates < 1 or a.rollouts < 1:
-        p.error("--episodes, --candidates and --rollouts must be >= 1")
+    if a.episodes < 1 or a.rollouts < 1 or a.candidates < (0 if a.play else 1):
+        p.error("--episodes, --candidates and --rollouts must be >= 1 (--candidates 0 only with --play)")
+    if a.play < 0 or a.horizon < 1:
+        p.error("--play must be >= 0 and --horizon >= 1")
     if not set(a.agents) <= set(range(5)):
         p.error("--agents must lie in 0..4")
     a.starts = sorted(set(a.starts))
@@ -91,6 +110,8 @@ def main(argv=None):
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.play:
+        return play_by_lookahead(args, agents, params, info, argv)
     env = CC4Env()
     T = env.config.episode_length
     C_, M = args.candidates, args.rollouts
@@ -186,6 +207,104 @@ def main(argv=None):
         print(f"oracle gain per decision (cross-fitted): {g['mean']:+.2f} +- {g['se']:.2f} (95 % CI [{g['ci95'][0]:.2f}, "
               f"{g['ci95'][1]:.2f}], n = {g['n']}); in-sample {s['mean']:+.2f}; the best is the actor's top action in "
               f"{100 * report['best_is_actor_top']:.0f} % of decisions")
+    print(f"cost: {env_steps:,} env-steps in {seconds:.0f}s; wrote {args.out}")
+    return 0
+
+
+def play_by_lookahead(args, agents, params, info, argv) -> int:
+    """``--play``: whole episodes with every idle agent's every decision made by look-ahead,
+    against the actor alone on the same episodes (same keys)."""
+    import jax
+    import jax.numpy as jnp
+
+    from acdzero_jax.config import from_dict
+    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.envs.cc4 import constants as C
+    from acdzero_jax.envs.cc4 import obs_graph as G
+    from acdzero_jax.envs.cc4.actions import SLEEP_INDEX
+    from acdzero_jax.envs.cc4.rollout import play
+    from acdzero_jax.evaluation.stats import mean_ci as summary
+
+    cfg = from_dict(info["config"]["train"])
+    gamma, scale = cfg.gamma, cfg.reward_scale
+    env = CC4Env()
+    T, N, C_, M, H = env.config.episode_length, args.play, args.candidates, args.rollouts, args.horizon
+    to_flat, sleep = jnp.asarray(G.GRAPH_TO_FLAT), jnp.asarray(SLEEP_INDEX)
+    discount = gamma ** jnp.arange(H, dtype=jnp.float32)
+
+    def actor(p, obs, key):
+        return agents.act(p, obs, key)
+
+    def decide(p, obs):
+        return agents.decide(p, jax.tree.map(lambda x: x[None], obs), jax.random.key(0), search=False, train=True)
+
+    def branch(p, state, ts, actions, messages, agent, forced, key):
+        """Discounted return of one look-ahead: this step with ``agent``'s action ``forced``, then
+        the actor for ``H - 1`` steps, plus the critic's discounted value at the horizon."""
+        k_env, k_rest = jax.random.split(key)
+        scored = jnp.arange(H) < C.SCORED_STEPS - ts.observation.t  # the official score's steps only
+        state, ts = env.step(state, actions.at[agent].set(forced), messages, k_env)
+        state, ts2, rest = play(env, lambda o, k: actor(p, o, k), state, ts, jax.random.split(k_rest, H - 1))
+        rewards = jnp.where(scored, jnp.concatenate([ts.reward[None], rest]), 0.0)
+        value = jnp.where(ts2.last(), 0.0, decide(p, ts2.observation).value[0, agent] / scale)
+        return (rewards * discount).sum() + gamma ** H * value
+
+    @jax.jit
+    def step(p, state, ts, key):
+        """One real step of one episode: every idle agent takes its best look-ahead candidate."""
+        # split(key, 3)'s first two keys are split(key)'s, which ``play`` uses: the actor's own
+        # episodes see the same action and environment keys (the --candidates 0 test checks it)
+        k_act, k_env, k_look = jax.random.split(key, 3)
+        actions, messages = actor(p, ts.observation, k_act)
+        d = decide(p, ts.observation)
+        top = jnp.argsort(-d.search_policy[0], axis=-1)[:, :C_]  # [5, C] (C may be 0)
+        flat = jnp.take_along_axis(to_flat, top, axis=1)
+        flat = jnp.where(flat >= 0, flat, sleep[:, None]).astype(jnp.int32)
+        cands = jnp.concatenate([actions[:, None], flat], axis=1)  # [5, C + 1]; 0: the actor's own sample
+        keys = jax.random.split(k_look, M)  # common random numbers across agents and candidates
+        q = jax.vmap(lambda g, cs: jax.vmap(lambda c: jax.vmap(
+            lambda k: branch(p, state, ts, actions, messages, g, c, k))(keys))(cs))(jnp.arange(C.N_BLUE), cands)
+        best = jnp.take_along_axis(cands, q.mean(-1).argmax(-1)[:, None], axis=1)[:, 0]
+        idle = ~ts.observation.busy
+        chosen = jnp.where(idle, best, actions)
+        state, ts = env.step(state, chosen, messages, k_env)
+        return state, ts, ts.reward, (idle & (chosen != actions)).sum(), idle.sum()
+
+    k_reset, k_run = jax.random.split(jax.random.key(args.seed))
+    resets, runs = jax.random.split(k_reset, N), jax.random.split(k_run, (N, T))
+    t0 = time.time()
+    state, ts = jax.vmap(env.reset)(resets)
+    _, _, actor_rewards = jax.jit(jax.vmap(lambda s, t, k: play(env, lambda o, kk: actor(params, o, kk), s, t, k)))(
+        state, ts, runs)
+    actor_scores = np.asarray(actor_rewards)[:, :C.SCORED_STEPS].sum(1)
+    vstep = jax.vmap(step, in_axes=(None, 0, 0, 0))
+    rewards, changed, decisions = np.zeros((N, T), np.float32), 0, 0
+    for t in range(T):
+        state, ts, r, ch, dec = vstep(params, state, ts, runs[:, t])
+        rewards[:, t] = np.asarray(r)
+        changed, decisions = changed + int(ch.sum()), decisions + int(dec.sum())
+        if (t + 1) % 50 == 0:
+            print(f"step {t + 1}/{T}: look-ahead {rewards[:, :t + 1].sum(1).mean():+.1f} so far, "
+                  f"actor {np.asarray(actor_rewards)[:, :t + 1].sum(1).mean():+.1f} ({time.time() - t0:.0f}s)", flush=True)
+    seconds = time.time() - t0
+    scores = rewards[:, :C.SCORED_STEPS].sum(1)
+    env_steps = N * T * (1 + C.N_BLUE * (C_ + 1) * M * H) + N * T
+    report = {
+        "checkpoint": args.checkpoint, "algo": info.get("algo"), "seed": args.seed, "mode": "play",
+        "episodes": N, "candidates": C_, "rollouts": M, "horizon": H, "gamma": gamma,
+        "lookahead": summary(scores) if N > 1 else {"mean": float(scores.mean())},
+        "actor": summary(actor_scores) if N > 1 else {"mean": float(actor_scores.mean())},
+        "gain": summary(scores - actor_scores) if N > 1 else {"mean": float((scores - actor_scores).mean())},
+        "changed_frac": changed / max(decisions, 1), "decisions": decisions,
+        "scores": scores.tolist(), "actor_scores": actor_scores.tolist(),
+        "cost": {"env_steps": int(env_steps), "seconds": seconds, "seconds_per_episode": seconds / N},
+        "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=1))
+    g = report["gain"]
+    print(f"look-ahead play: {report['lookahead']['mean']:+.1f} against the actor's {report['actor']['mean']:+.1f} "
+          f"on the same {N} episodes: gain {g['mean']:+.1f}" + (f" +- {g['se']:.1f}" if "se" in g else "")
+          + f"; {100 * report['changed_frac']:.0f} % of decisions changed")
     print(f"cost: {env_steps:,} env-steps in {seconds:.0f}s; wrote {args.out}")
     return 0
 

@@ -28,6 +28,8 @@ import re
 import sys
 from pathlib import Path
 
+from acdzero_jax.checkpoint import metrics_path, read_metrics
+
 # Reported in the paper (CC4, 100 episodes x 500 steps vs FiniteStateRedAgent); not measured here.
 PAPER = {"dqn_flat": (-606.20, None), "ppo_flat": (-597.28, None), "gcn_ppo": (-193.68, None),
          "acdzero": (-150.03, 19.85)}
@@ -172,9 +174,9 @@ def plot_curves(runs: Path, path: Path, groups: list[str]):
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for g in groups:
         for d in sorted(runs.glob(f"{g}-s*")):
-            if not _RUN.match(d.name) or _RUN.match(d.name)["group"] != g or not (d / "metrics.jsonl").exists():
+            if not _RUN.match(d.name) or _RUN.match(d.name)["group"] != g or metrics_path(d) is None:
                 continue
-            rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines() if line.strip()]
+            rows = read_metrics(d)
             pts = [(r["env_steps"], r["score"]) for r in rows if r.get("score") == r.get("score")]
             if not pts:
                 continue

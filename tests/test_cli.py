@@ -352,3 +352,19 @@ def test_oracle_bound_cross_fits_the_best_candidate(tmp_path, trained_baseline):
     assert all(len(r["candidates"]) == 2 and np.asarray(r["q"]).shape == (2, 3) for r in rep["rows"])
     with pytest.raises(SystemExit):
         oracle_bound.parse_args(["--checkpoint", str(run), "--seed", "12345", "--out", str(out)])
+    with pytest.raises(SystemExit):
+        oracle_bound.parse_args(["--checkpoint", str(run), "--candidates", "0", "--out", str(out)])
+
+
+def test_oracle_play_with_no_candidates_replays_the_actors_episodes(tmp_path, trained_baseline):
+    """``--play``: whole episodes decided by look-ahead, paired with the actor's own on the same
+    keys. With no candidates beyond the actor's own sample nothing can change: the two plays agree
+    step for step, so the gain is exactly 0 (the pairing is exact)."""
+    from experiments import oracle_bound
+
+    out = tmp_path / "play.json"
+    assert oracle_bound.main(["--checkpoint", str(trained_baseline("ppo_flat")), "--play", "2", "--candidates", "0",
+                              "--rollouts", "1", "--horizon", "2", "--out", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert rep["scores"] == rep["actor_scores"] and rep["changed_frac"] == 0.0 and rep["gain"]["mean"] == 0.0
+    assert rep["decisions"] > 0 and rep["cost"]["env_steps"] > 0

@@ -58,7 +58,7 @@ from acdzero_jax.envs.cc4 import CC4Config, CC4Env
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import obs_graph as G
 from acdzero_jax.envs.cc4.obs_flat import flat_observation
-from acdzero_jax.envs.cc4.policies import analyse_restore_target
+from acdzero_jax.envs.cc4.policies import TEACHER_TARGETS
 from acdzero_jax.envs.cc4.state import BlueObservation
 from acdzero_jax.envs.cc4.wrappers import VecCC4
 from acdzero_jax.training.trainer import Trainer, scan_updates
@@ -111,7 +111,7 @@ class Batch(NamedTuple):
     unroll_valid: jax.Array  # bool[K, ...]: chain decision k + 1 exists
     unroll_next: jax.Array  # int32[K, ...]: ``sample_id`` of chain decision k + 1 (none: >= T * E)
     distill_scale: jax.Array  # f32[]: warm-up ramp of the distillation weight
-    teacher_scale: jax.Array  # f32[]: annealed weight of the teacher term (1 -> 0; AuxConfig.teacher_anneal)
+    teacher_scale: jax.Array  # f32[]: annealed weight of the teacher term (1 -> floor; AuxConfig.teacher_anneal)
 
 
 PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target", "red_label", "sample_id")
@@ -261,8 +261,10 @@ def warmup_ramp(cfg: TrainConfig, update) -> jax.Array:
 
 
 def teacher_scale(cfg: TrainConfig, update) -> jax.Array:
-    """The teacher term's weight (1 -> 0 over ``aux.teacher_anneal`` of the updates)."""
-    return jnp.maximum(0.0, 1.0 - update.astype(jnp.float32) / max(1.0, cfg.aux.teacher_anneal * cfg.n_updates))
+    """The teacher term's weight (1 -> ``aux.teacher_floor`` over ``aux.teacher_anneal`` of the
+    updates, then the floor)."""
+    frac = update.astype(jnp.float32) / max(1.0, cfg.aux.teacher_anneal * cfg.n_updates)
+    return jnp.maximum(cfg.aux.teacher_floor, 1.0 - frac)
 
 
 def search_full_frac(s: Setup, decision) -> jax.Array:
@@ -446,11 +448,13 @@ _GRAPH_TO_FLAT = jnp.asarray(np.maximum(G.GRAPH_TO_FLAT, 0))
 _GRAPH_HAS_FLAT = jnp.asarray(G.GRAPH_TO_FLAT >= 0)
 
 
-def teacher_target(obs, agent):
-    """f32[M, 242]: ``policies.analyse_restore_target`` of ``agent`` on observations ``[M]``, in the
-    graph action layout (the teacher of ``AuxConfig.teacher_coef``)."""
+def teacher_target(obs, agent, teacher: str = "analyse_oldest_restore"):
+    """f32[M, 242]: the target distribution of ``teacher`` (``policies.TEACHER_TARGETS``) for
+    ``agent`` on observations ``[M]``, in the graph action layout (``AuxConfig.teacher``)."""
+    target = TEACHER_TARGETS[teacher]
+
     def one(o):
-        flat = analyse_restore_target(o, o.action_mask)[agent]  # [A_flat]
+        flat = target(o, o.action_mask)[agent]  # [A_flat]
         return jnp.where(_GRAPH_HAS_FLAT[agent], flat[_GRAPH_TO_FLAT[agent]], 0.0)
 
     return jax.vmap(one)(obs)
@@ -500,7 +504,7 @@ def loss(s: Setup, compact: bool, params, agent, mb: Batch):
     info = {"ppo": l_ppo, "kl_distill": l_kl, "value": l_v, "value_unroll": l_vk, "reward_unroll": l_r,
             "entropy": entropy, "clip_frac": (clipped * w).sum() / n, "approx_kl": ((mb.logp - logp) * w).sum() / n}
     if cfg.aux.teacher_coef:
-        l_teacher = distill_kl(teacher_target(mb.obs, agent), logp_all, w)
+        l_teacher = distill_kl(teacher_target(mb.obs, agent, cfg.aux.teacher), logp_all, w)
         total = total + mb.teacher_scale * cfg.aux.teacher_coef * l_teacher
         info["kl_teacher"] = l_teacher
     if cfg.aux.red_probe_coef:

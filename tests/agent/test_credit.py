@@ -9,7 +9,7 @@ import pytest
 
 from acdzero_jax.envs.cc4 import CC4Env, actions as A, constants as C, policies
 from acdzero_jax.envs.cc4.rollout import blind_observation, blinded, policy_from_reference, unanalysed_observation
-from acdzero_jax.config import AuxConfig
+from acdzero_jax.config import TEACHERS, AuxConfig
 from acdzero_jax.training.ppo import red_potential
 
 UNDEFENDED = ~C.BLUE_ZONE.any(0)  # contractor network, internet
@@ -195,6 +195,34 @@ def test_analyse_oldest_restore_is_analyse_restore_without_the_hosts_order():
     np.testing.assert_array_equal(target(found, found.action_mask),
                                   target(blind_observation(found), found.action_mask))
 
+
+def test_analyse_alerted_restore_analyses_the_alerted_hosts_first():
+    """``analyse_alerted_restore``: a found file is Restored first; else the hosts with an alert
+    their last Analyse has not seen are Analysed; else it is ``analyse_oldest_restore``."""
+    env = CC4Env()
+    _, ts = env.reset(jax.random.key(0))
+    obs = ts.observation
+    mine = np.where((C.HOST_BLUE == 1) & np.asarray(obs.host_exists))[0]
+    alerted = jax.jit(policies.analyse_alerted_restore_target)
+    oldest = jax.jit(policies.analyse_restore_target)
+    analyse = lambda h: A.action_index(1, C.B_ANALYSE, slot=int(h))  # noqa: E731
+    last = obs.last_analysed.at[mine].set(jnp.arange(len(mine)) + 10)
+    o = obs.replace(t=jnp.int32(40), last_analysed=last, analysed=obs.analysed.at[mine].set(True))
+    # no alert: the loop itself
+    np.testing.assert_array_equal(alerted(o, o.action_mask), oldest(o, o.action_mask))
+    # a connection alert at step 30 on a host analysed at 12, a process alert at 5 on one analysed
+    # at 15 (already seen): only the first is aimed at
+    a = o.replace(last_net=o.last_net.at[mine[2]].set(30), last_proc=o.last_proc.at[mine[5]].set(5))
+    p = np.asarray(alerted(a, a.action_mask))
+    assert np.nonzero(p[1])[0].tolist() == [analyse(mine[2])]
+    # a found file comes first; a busy agent Sleeps
+    f = a.replace(found_esc=a.found_esc.at[mine[7]].set(True))
+    assert np.nonzero(np.asarray(alerted(f, f.action_mask))[1])[0].tolist() == [
+        A.action_index(1, C.B_RESTORE, slot=int(mine[7]))]
+    b = a.replace(busy=a.busy.at[1].set(True))
+    assert np.nonzero(np.asarray(alerted(b, b.action_mask))[1])[0].tolist() == [A.SLEEP_INDEX[1]]
+    np.testing.assert_allclose(np.asarray(alerted(a, a.action_mask)).sum(-1), 1.0, rtol=1e-6)
+    assert set(policies.TEACHER_TARGETS) == set(TEACHERS)
 
 def test_hiding_the_analyse_results_removes_the_files_and_nothing_else(random_play):
     _, ts = random_play

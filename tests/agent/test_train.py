@@ -293,7 +293,7 @@ def test_red_probe_coef_trains_the_host_head_and_leaves_the_default_networks_alo
 def test_teacher_coef_distils_the_analyse_restore_loop_and_anneals_to_zero():
     """``teacher_coef``: optimising on a fixed batch moves the actor towards
     ``policies.analyse_restore_target`` at the decision points, and the term's weight falls linearly
-    from 1 to 0 over ``teacher_anneal`` of the updates."""
+    from 1 to 0 (or ``teacher_floor``) over ``teacher_anneal`` of the updates."""
     from acdzero_jax.training.ppo import teacher_target
 
     cfg = dataclasses.replace(SMOKE, aux=AuxConfig(teacher_coef=5.0, teacher_anneal=0.5),
@@ -308,9 +308,14 @@ def test_teacher_coef_distils_the_analyse_restore_loop_and_anneals_to_zero():
     assert float(later.teacher_scale) == pytest.approx(0.5)
     _, done, _ = jax.jit(train.collect)(runner.replace(update=jnp.int32(2)))
     assert float(done.teacher_scale) == 0.0
+    floored = dataclasses.replace(cfg, aux=AuxConfig(teacher_coef=5.0, teacher_anneal=0.5, teacher_floor=0.25))
+    _, kept, _ = jax.jit(make_train(floored).collect)(runner.replace(update=jnp.int32(3)))
+    assert float(kept.teacher_scale) == pytest.approx(0.25)
     # the target is a distribution over the agent's valid graph actions
     tgt = np.asarray(teacher_target(jax.tree.map(lambda x: x[0], batch.obs), 4))  # [E, 242]
     np.testing.assert_allclose(tgt.sum(-1), 1.0, rtol=1e-6)
     assert not (tgt > 0)[~np.asarray(batch.valid[4, 0])].any()
     with pytest.raises(ValueError, match="teacher_coef"):
         AuxConfig(teacher_coef=-1.0)
+    with pytest.raises(ValueError, match="teacher_floor"):
+        AuxConfig(teacher_floor=1.5)

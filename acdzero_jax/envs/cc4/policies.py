@@ -22,6 +22,11 @@
   (``obs.action``: what it submitted itself), so the turn needs no memory beyond the observation.
   No Remove, decoys, blocks or messages; a busy agent Sleeps. It reads no alert. The floor a
   learned defender must clear.
+* ``analyse_oldest_restore``: ``analyse_restore`` in a permutation-invariant form (the turn read
+  from when each host was last analysed, not from the hosts' order), sampled from
+  ``analyse_restore_target``.
+* ``analyse_alerted_restore``: ``analyse_oldest_restore`` Analysing first the hosts with an alert
+  (process creation or connection) that their last Analyse has not seen.
 * ``random_unmasked``: uniform over all ``[0, n_actions)`` indices of the agent, absent-slot ones
   included (they execute Sleep): the policy behind ``reference.json``'s "random" figures.
 """
@@ -127,16 +132,46 @@ def analyse_restore_target(obs, mask):
     return pick / pick.sum(-1, keepdims=True)
 
 
-def analyse_oldest_restore(obs, mask, key):
-    """Samples ``analyse_restore_target``: ``analyse_restore`` without the hosts' order."""
-    target = analyse_restore_target(obs, mask)
+def analyse_alerted_restore_target(obs, mask):
+    """f32[5, A]: ``analyse_restore_target`` with the Analyse aimed by the alerts.
+
+    Uniform over the Restores where the last Analyse found malware; with none, uniform over the
+    Analyses of the agent's hosts with an alert (process creation or connection, ``obs.last_proc``
+    / ``obs.last_net``) since their last Analyse; with none, the host analysed longest ago, as
+    ``analyse_restore_target``. Reads only what blue sees (its own Analyses' results and times,
+    and the alerts it was shown); no host identity, so permutation-invariant.
+    """
+    base = analyse_restore_target(obs, mask)
+    found = (obs.found_cmd | obs.found_esc)[_HOST]
+    alert = jnp.maximum(obs.last_proc, obs.last_net)
+    fresh = (alert >= 0) & (alert >= obs.last_analysed)  # an alert the host's last Analyse did not see
+    aimed = mask & _ANALYSE & fresh[_HOST]
+    use = ~(mask & _RESTORE & found).any(-1, keepdims=True) & aimed.any(-1, keepdims=True) & ~obs.busy[:, None]
+    return jnp.where(use, aimed / jnp.maximum(aimed.sum(-1, keepdims=True), 1), base)
+
+
+def _sample(target, mask, key):
     idx, _ = choose_uniform(target > 0, jax.random.uniform(key, mask.shape[:-1]))
     return idx.astype(jnp.int32)
 
 
+def analyse_alerted_restore(obs, mask, key):
+    """Samples ``analyse_alerted_restore_target``: the loop, Analysing alerted hosts first."""
+    return _sample(analyse_alerted_restore_target(obs, mask), mask, key)
+
+
+def analyse_oldest_restore(obs, mask, key):
+    """Samples ``analyse_restore_target``: ``analyse_restore`` without the hosts' order."""
+    return _sample(analyse_restore_target(obs, mask), mask, key)
+
+
 POLICIES = {"sleep": sleep, "random": random, "random_unmasked": random_unmasked,
             "blind_recover": blind_recover, "alert_restore": alert_restore,
-            "analyse_restore": analyse_restore, "analyse_oldest_restore": analyse_oldest_restore}
+            "analyse_restore": analyse_restore, "analyse_oldest_restore": analyse_oldest_restore,
+            "analyse_alerted_restore": analyse_alerted_restore}
+# the teachers of ``AuxConfig.teacher`` (config.TEACHERS): name -> target distribution f32[5, A]
+TEACHER_TARGETS = {"analyse_oldest_restore": analyse_restore_target,
+                   "analyse_alerted_restore": analyse_alerted_restore_target}
 
 
 def get_policy(name: str):
