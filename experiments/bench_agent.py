@@ -17,9 +17,10 @@ on with ``block_until_ready``. Parts:
 * ``train``    -- the ``cpu`` preset's collection (rollout + targets) and optimisation (the fused
   PPO + distillation + value optax steps under ``vmap`` over agents), per algorithm; an update is
   exactly the two, so end-to-end env-steps/s = env-steps per update / (collect + optimise);
-* ``interleaved`` -- whole updates of several ``--set`` variants of the ``cpu`` preset in one
-  process, alternating (this shared VM's speed drifts within minutes; alternating keeps a
-  comparison fair): the exact capacities of ``cpu`` against its full computation.
+* ``interleaved`` -- whole updates of several ``--set`` variants of a preset in one process,
+  alternating (this shared VM's speed drifts within minutes; alternating keeps a comparison
+  fair): the exact capacities of ``cpu`` against its full computation, and what the search costs
+  the ``strong`` recipe (without it, and with 4 simulations instead of 16).
 """
 from __future__ import annotations
 
@@ -45,7 +46,9 @@ DEFAULTS = {
     # the exact capacities of the cpu preset against its full computation, and against mctx.search
     # for every search (no batched root expansion), in one process
     "interleaved": [{"variants": [[], ["capacity.search=1", "capacity.update=1"],
-                                  ["search.batched_root_expansion=false"]]}],
+                                  ["search.batched_root_expansion=false"]]},
+                    # what the search costs the recipe: without it, and with a quarter of its simulations
+                    {"variants": [[], ["ablate=no_mcts"], ["search.num_simulations=4"]], "preset": "strong"}],
 }
 QUICK = {  # ``--quick`` (what ``make bench`` runs): the headline configurations only
     "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],

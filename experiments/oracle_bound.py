@@ -2,7 +2,7 @@
 
     python -m experiments.oracle_bound --checkpoint results/checkpoints/cpu_long_probe-seed0-u005100 \
         --episodes 4 --starts 100 250 400 --candidates 8 --rollouts 8 --seed 777 \
-        --out results/oracle_bound/strong-seed0.json
+        --out results/oracle_bound/cpu_long_probe-seed0-u005100.json
 
 The simulator's state is a pytree, so it can be copied. ``--episodes`` validation episodes are
 played by the actor (sampling, the deployment mode) from ``--seed``. At each step of ``--starts``
