@@ -4,7 +4,8 @@ Layout of a run folder::
 
     config.json          the TrainConfig (+ preset, seed) that made the run
     metrics.jsonl        one JSON line per update (appended; truncated to the checkpoint on resume;
-                         a finished run kept in ``results/`` may hold it gzipped, metrics.jsonl.gz)
+                         a finished run kept in ``results/`` holds it gzipped, metrics.jsonl.gz:
+                         ``archive_run``)
     checkpoint/state.msgpack, checkpoint/meta.json   full RunnerState (params, optimiser, envs, key)
     policy.msgpack, policy.json                      stacked agent parameters + what they are
     learning_curve.png
@@ -49,6 +50,55 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
         return []
     text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
     return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def _round_floats(value, digits: int):
+    if isinstance(value, float) and np.isfinite(value) and value != 0.0:
+        return float(f"{value:.{digits}g}")
+    return value
+
+
+def archive_run(run_dir: str | Path, digits: int = 6, keep_state: bool = False, stopped: bool = False) -> dict:
+    """Make a finished run folder fit to commit: ``metrics.jsonl`` becomes ``metrics.jsonl.gz``
+    with its floats kept to ``digits`` significant digits (what the reports read -- scores,
+    env-steps, wall-clock -- is unchanged at the precision they print), and, unless
+    ``keep_state``, the resumable ``checkpoint/`` and the ``snapshots/`` are removed: the policy,
+    config, evaluations and curves stay. A run whose checkpoint is short of its planned updates is
+    refused (it could still be resumed) unless ``stopped`` says it was stopped on purpose. Returns
+    what was done (bytes before and after)."""
+    import shutil
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.json").exists():
+        raise CheckpointError(f"{run_dir}: not a run folder (no config.json)")
+    meta = run_dir / "checkpoint" / "meta.json"
+    if meta.exists() and not (keep_state or stopped):
+        saved = json.loads((run_dir / "config.json").read_text())
+        train = saved.get("train", {})
+        planned = max(1, train.get("total_env_steps", 0) // max(1, train.get("n_envs", 1) * train.get("rollout_steps", 1)))
+        update = json.loads(meta.read_text()).get("update", 0)
+        budget = saved.get("saving", {}).get("max_minutes")  # a run given a wall-clock budget ends there
+        spent = sum(r.get("seconds", 0.0) for r in read_metrics(run_dir)[:update]) if budget else 0.0
+        if update < planned and not (budget and spent >= 60 * budget):
+            raise CheckpointError(f"{run_dir}: the run is at update {update} of {planned} and could still be resumed; "
+                                  f"archive it when it has finished, or say it was stopped on purpose (stopped=True, "
+                                  f"--stopped)")
+    done = {"run": str(run_dir)}
+    path = metrics_path(run_dir)
+    if path is not None:
+        rows = read_metrics(run_dir)
+        text = "".join(json.dumps({k: _round_floats(v, digits) for k, v in row.items()}) + "\n" for row in rows)
+        before = path.stat().st_size
+        _atomic_write(run_dir / "metrics.jsonl.gz", gzip.compress(text.encode(), compresslevel=9, mtime=0))
+        if path.name == "metrics.jsonl":
+            path.unlink()
+        done["metrics_bytes"] = [before, (run_dir / "metrics.jsonl.gz").stat().st_size]
+    if not keep_state:
+        for sub in ("checkpoint", "snapshots"):
+            if (run_dir / sub).is_dir():
+                shutil.rmtree(run_dir / sub)
+                done.setdefault("removed", []).append(sub)
+    return done
 
 
 def obs_version(net) -> dict:

@@ -278,13 +278,28 @@ TRAIN_PRESETS["cpu-long"] = dataclasses.replace(TRAIN_PRESETS["cpu"], aux=AuxCon
 # and 2, the snapshot chosen on validation seeds within 2 h of training (RESULTS.md).
 TRAIN_PRESETS["cpu-long-probe"] = dataclasses.replace(TRAIN_PRESETS["cpu-long"],
                                                       aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0))
-# "strong": the recipe (`make train`): `cpu-long-probe` distilling the Analyse -> Restore loop into
-# the actor (``aux.teacher_coef`` 1.0, annealed to 0 over the first half). It reaches the loop's
-# level within ~15 minutes on 2 cores; once the teacher's weight falls below ~0.2 (~1.2M env-steps)
-# PPO drifts away from it and the score collapses (RESULTS.md, levers a and b), so its policy is
-# the snapshot chosen on a validation seed (``cc4_train --validate``, ``experiments.time_to_score``).
-TRAIN_PRESETS["strong"] = dataclasses.replace(
+# "cpu-long-teacher": `cpu-long-probe` distilling the Analyse -> Restore loop (oldest host first) into
+# the actor (``aux.teacher_coef`` 1.0, annealed to 0 over the first half); the recipe on
+# 2026-12-20, then called "strong" (``PRESET_RENAMES``; its checkpoint
+# `results/levers/v3-teacher-s0-u001050`). It reaches the loop's level within ~15 minutes on 2
+# cores; once the teacher's weight falls below ~0.2 (~1.2M env-steps) PPO drifts away from it and
+# the score collapses (RESULTS.md, levers a-c).
+TRAIN_PRESETS["cpu-long-teacher"] = dataclasses.replace(
     TRAIN_PRESETS["cpu-long-probe"], aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0, teacher_coef=1.0))
+# "strong": the recipe (`make train`; RESULTS.md, lever e): `cpu-long-teacher` with the teacher that
+# reads the alerts (``aux.teacher`` "analyse_alerted_restore": it Analyses first the hosts with an
+# alert its last Analyse has not seen) and a floor of 0.25 under the teacher's weight, so that PPO
+# stays anchored to it. Steady at the loop's level for the whole run; its policy is the snapshot
+# chosen on a validation seed (``cc4_train --validate``, ``experiments.time_to_score``), its best
+# seed at `results/checkpoints/strong-seed0`.
+TRAIN_PRESETS["strong"] = dataclasses.replace(
+    TRAIN_PRESETS["cpu-long-probe"], aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0, teacher_coef=1.0,
+                                                   teacher="analyse_alerted_restore", teacher_floor=0.25))
+# presets whose name now means another configuration: name -> (its name today, the date the name
+# moved). A run folder records the preset as typed ("preset" in config.json) beside every field of
+# the configuration it trained ("train"), so it resumes and evaluates as it was; its command,
+# retyped today, needs the new name.
+PRESET_RENAMES = {"strong": ("cpu-long-teacher", "2026-12-21")}
 
 GROUPS = ("net", "search", "ppo", "capacity", "aux", "dqn")
 # the flat names of the fields before they were grouped (configs saved before 2026-12-20, and
@@ -351,13 +366,6 @@ def _parse(value: str, current: Any, key: str):
         raise ValueError(f"--set {key}: cannot parse {value!r} as {type(current).__name__}") from e
 
 
-def _set(cfg: TrainConfig, key: str, value) -> TrainConfig:
-    if "." in key:
-        outer, inner = key.split(".", 1)
-        return dataclasses.replace(cfg, **{outer: dataclasses.replace(getattr(cfg, outer), **{inner: value})})
-    return dataclasses.replace(cfg, **{key: value})
-
-
 def _get(cfg: TrainConfig, key: str):
     for part in key.split("."):
         cfg = getattr(cfg, part)
@@ -366,7 +374,10 @@ def _get(cfg: TrainConfig, key: str):
 
 def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
     """Apply ``key=value`` strings (dotted keys like ``net.hidden=64``, ``ppo.ent_coef=0.01``; the
-    flat names of ``LEGACY_KEYS`` too)."""
+    flat names of ``LEGACY_KEYS`` too), all at once: the configuration is checked as a whole after
+    every change is in (``algo=ppo_flat aux.red_probe_coef=0`` is valid in either order), each
+    group as it changes."""
+    changes: dict[str, Any] = {}
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"--set expects key=value, got {item!r}")
@@ -377,8 +388,14 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
                              "(its results: RESULTS.md, results/JOURNAL.md)")
         if key not in flat_keys(cfg):
             raise ValueError(f"unknown config key {key!r}; valid keys: {', '.join(flat_keys(cfg))}")
-        cfg = _set(cfg, key, _parse(value, _get(cfg, key), key))
-    return cfg
+        changes[key] = _parse(value, _get(cfg, key), key)
+    groups: dict[str, dict] = {}
+    for key, value in changes.items():
+        outer, _, inner = key.rpartition(".")
+        groups.setdefault(outer, {})[inner] = value
+    top = groups.pop("", {})
+    top.update({outer: dataclasses.replace(getattr(cfg, outer), **inner) for outer, inner in groups.items()})
+    return dataclasses.replace(cfg, **top) if top else cfg
 
 
 def to_dict(cfg: TrainConfig) -> dict:

@@ -48,7 +48,7 @@ DEFAULTS = {
     "interleaved": [{"variants": [[], ["capacity.search=1", "capacity.update=1"],
                                   ["search.batched_root_expansion=false"]]},
                     # what the search costs the recipe: without it, and with a quarter of its simulations
-                    {"variants": [[], ["ablate=no_mcts"], ["search.num_simulations=4"]], "preset": "strong"}],
+                    {"variants": [[], ["ablate=no_mcts"], ["search.num_simulations=4"]], "preset": "cpu-long-teacher"}],
 }
 QUICK = {  # ``--quick`` (what ``make bench`` runs): the headline configurations only
     "encoder": [{"representation": "gnn", "batch": 1}, {"representation": "gnn", "batch": 512}],

@@ -59,6 +59,9 @@ def parse_args(argv=None):
                         "(validation.jsonl, and the progress line); 0 = off, the default; --resume: the run's own")
     p.add_argument("--validate-seed", type=int, default=None,
                    help=f"the validation seed (default {VALIDATION_SEED}; never the evaluation seed {EVAL_SEED})")
+    p.add_argument("--max-minutes", type=float, default=None, metavar="M",
+                   help="stop once the updates' own time reaches M minutes of training (equal wall-clock "
+                        "budgets; checkpoint and policy saved there; --resume: the run's own)")
     p.add_argument("--devices", type=int, default=None,
                    help="data parallel: shard the environments over N devices (0 = all, default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
@@ -72,17 +75,12 @@ def build_config(args):
     from acdzero_jax.config import TRAIN_PRESETS, apply_overrides, with_search_policy
 
     cfg = TRAIN_PRESETS[args.preset]
-    if args.algo:
-        cfg = dataclasses.replace(cfg, algo=args.algo)
     if args.search:  # before the ablation, which may need the paper's search
         cfg = with_search_policy(cfg, args.search)
-    if args.ablate:
-        cfg = dataclasses.replace(cfg, ablate=args.ablate)
-    if args.total_steps:
-        cfg = dataclasses.replace(cfg, total_env_steps=args.total_steps)
-    if args.devices is not None:
-        cfg = dataclasses.replace(cfg, devices=args.devices)
-    return apply_overrides(cfg, args.overrides)
+    flags = [f"{key}={value}" for key, value in (("algo", args.algo), ("ablate", args.ablate),
+                                                 ("total_env_steps", args.total_steps), ("devices", args.devices))
+             if value is not None and value != ""]
+    return apply_overrides(cfg, flags + args.overrides)  # checked as a whole: --algo with the --set it needs
 
 
 def multi_host_parser() -> argparse.ArgumentParser:
@@ -131,6 +129,9 @@ def prepare_run(args, out: Path):
     from acdzero_jax.config import from_dict, removed_options, to_dict
 
     cfg_path = out / "config.json"
+    if args.max_minutes is not None and args.coordinator:
+        raise ValueError("--max-minutes is a single-process budget (each process times its own updates); "
+                         "give multi-host runs a --total-steps instead")
     if args.resume and args.init_from:
         raise ValueError("--init-from starts a new run and --resume continues one (a resumed run keeps its "
                          "parameters from its checkpoint); give one of them")
@@ -192,9 +193,14 @@ def resolve_saving(args, saved: dict | None, has_snapshots: bool) -> dict:
     if seed == EVAL_SEED:
         raise ValueError(f"--validate-seed {EVAL_SEED} is the evaluation seed of the reported tables; no choice "
                          "made during training may see it")
+    minutes = args.max_minutes if args.max_minutes is not None else saved.get("max_minutes")
+    if minutes is not None and minutes <= 0:
+        raise ValueError(f"--max-minutes must be > 0, got {minutes}")
     args.checkpoint_every, args.snapshot_every, args.validate, args.validate_seed = ckpt_every, snap_every, validate, seed
+    args.max_minutes = minutes
     return {"checkpoint_every": ckpt_every, "snapshot_every": snap_every,
-            **({"validate": validate, "validate_seed": seed} if validate else {})}
+            **({"validate": validate, "validate_seed": seed} if validate else {}),
+            **({"max_minutes": minutes} if minutes is not None else {})}
 
 
 def _truncate_jsonl(path: Path, start_update: int):
@@ -341,7 +347,11 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
         barrier("cc4_train:compiled")
     last_saved = start
     compile_s = None
-    u = start
+    done = start  # updates done so far
+    if args.max_minutes is not None and train_seconds >= 60 * args.max_minutes:
+        print(f"the run has had its {args.max_minutes:g} minutes of training (--max-minutes); nothing to train",
+              flush=True)
+        n_updates = start
     try:
         for u in range(start, n_updates):
             t0 = time.time()
@@ -373,12 +383,18 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
                     snap = save_snapshot(out, params, cfg, u + 1, int(runner.env_steps), train_seconds, run_obs)
                     if args.validate:
                         log.validated(validator(snap, train_seconds))
-            if (u + 1) % args.checkpoint_every == 0 or u + 1 == n_updates:
+            done = u + 1
+            out_of_time = args.max_minutes is not None and train_seconds >= 60 * args.max_minutes
+            if (u + 1) % args.checkpoint_every == 0 or u + 1 == n_updates or out_of_time:
                 state = gather(runner)
                 if main_process:
                     ckpt.save_state(out, state, {"update": u + 1, "env_steps": int(runner.env_steps),
                                                  "episodes_total": episodes_total, **run_obs})
                 last_saved = u + 1
+            if out_of_time:
+                print(f"stopping at update {u + 1}: {train_seconds / 60:.1f} minutes of training reached the "
+                      f"budget (--max-minutes {args.max_minutes:g})", flush=True)
+                break
     finally:
         if log is not None:
             log.close()
@@ -388,10 +404,10 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     if not main_process:
         return 0
     ckpt.save_policy(out, params, {"algo": cfg.algo, "ablate": cfg.ablate, "train": to_dict(cfg), **run_obs,
-                                                 "update": u + 1, "env_steps": int(runner.env_steps)})
+                                                 "update": done, "env_steps": int(runner.env_steps)})
     png = plot_learning_curve(out)
     wall = time.time() - t_start
-    print(f"done: {n_updates - start} updates in {wall:.0f}s (first update incl. compilation {compile_s or 0:.1f}s)")
+    print(f"done: {done - start} updates in {wall:.0f}s (first update incl. compilation {compile_s or 0:.1f}s)")
     print(f"run folder: {out}  (config.json, metrics.jsonl, checkpoint/, policy.msgpack{', ' + png.name if png else ''})")
     return 0
 

@@ -22,6 +22,7 @@ Nothing here is typed in by hand except the paper's own figures (``PAPER``), lab
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import re
@@ -139,6 +140,36 @@ def table(rows, found, paper: bool, reference: dict | None = None) -> tuple[str,
 LEVER_EVAL = "eval_val777.json"
 
 
+def retyped(cmd: str, saved_train: dict) -> str:
+    """A lever's training command as it must be typed today: where the preset's name has moved
+    since the run (``config.PRESET_RENAMES``) and the command as typed no longer trains the
+    configuration the run saved, the preset is written under its new name when that, with the
+    command's ``--ablate`` and ``--set`` flags, gives exactly that configuration."""
+    from acdzero_jax.config import PRESET_RENAMES, TRAIN_PRESETS, apply_overrides, from_dict, to_dict
+
+    words = cmd.split()
+    if "--preset" not in words or not saved_train:
+        return cmd
+    i = words.index("--preset") + 1
+    if i >= len(words) or words[i] not in PRESET_RENAMES:
+        return cmd
+    sets = [words[j + 1] for j, w in enumerate(words[:-1]) if w == "--set"]
+
+    def makes_the_run(preset):
+        cfg = TRAIN_PRESETS[preset]
+        if "--ablate" in words:
+            cfg = dataclasses.replace(cfg, ablate=words[words.index("--ablate") + 1])
+        return to_dict(apply_overrides(cfg, sets).resolved()) == to_dict(from_dict(saved_train))
+
+    try:
+        if makes_the_run(words[i]):  # typed today, it still trains this run
+            return cmd
+        new = PRESET_RENAMES[words[i]][0]
+        return " ".join(words[:i] + [new] + words[i + 1:]) if makes_the_run(new) else cmd
+    except (ValueError, KeyError, IndexError):
+        return cmd
+
+
 def lever_table(folder: Path) -> tuple[str, list]:
     """One row per run folder under ``folder`` with a validation evaluation (``LEVER_EVAL``)."""
     head = ["run", "trained with", "obs version", "env-steps", "score (val seed 777)", "clean hosts",
@@ -153,6 +184,7 @@ def lever_table(folder: Path) -> tuple[str, list]:
         words = cmd.split()
         cmd = " ".join(w for i, w in enumerate(words)  # the run folder says nothing about the lever
                        if w not in ("--out", "--no-progress") and not (i and words[i - 1] == "--out"))
+        cmd = retyped(cmd, cfg.get("train", {}))
         b = e["breakdown"]["by_type"]
         row = {"run": d.name, "command": cmd, "obs_version": pol.get("obs_version", 1), "env_steps": pol.get("env_steps"),
                "score": e["score_mean"], "score_se": e["score_se"], "episodes": e["episodes"], "eval_seed": e["seed"],

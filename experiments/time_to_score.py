@@ -10,7 +10,10 @@ is refused, so no choice made from these curves touches it. Writes a JSON with e
 score (and the run's label, env-steps and training wall-clock seconds at the snapshot), the first
 wall-clock / env-steps at which each run reaches each ``--thresholds`` score, and a figure of
 score against wall-clock and against env-steps with all runs on it. Evaluations already in
-``--out`` are reused, so the command can be re-run as snapshots arrive.
+``--out`` are reused, so the command can be re-run as snapshots arrive. Each run's ``chosen`` is
+the selection rule of the reported checkpoints: the snapshot with the best validation score (the
+earliest of equal ones), among those made within ``--within-minutes`` of training where that is
+given (runs compared at equal wall-clock).
 """
 from __future__ import annotations
 
@@ -35,6 +38,8 @@ def parse_args(argv=None):
     p.add_argument("--batch", type=int, default=50)
     p.add_argument("--out", required=True, help="JSON report (reused and extended if it exists)")
     p.add_argument("--png", default=None, help="figure (default: the --out path with .png)")
+    p.add_argument("--within-minutes", type=float, default=None, metavar="M",
+                   help="only the snapshots made within M minutes of training (equal wall-clock budgets)")
     a = p.parse_args(argv)
     if EVAL_SEED in a.seeds:
         p.error(f"--seeds must be validation seeds; {EVAL_SEED} is the evaluation seed of the reported tables")
@@ -42,6 +47,8 @@ def parse_args(argv=None):
         p.error("--labels needs one label per run")
     if a.episodes < 1 or a.stride < 1:
         p.error("--episodes and --stride must be >= 1")
+    if a.within_minutes is not None and a.within_minutes <= 0:
+        p.error(f"--within-minutes must be > 0, got {a.within_minutes}")
     return a
 
 
@@ -59,6 +66,12 @@ def first_reaching(points: list[dict], threshold: float) -> dict | None:
         if p["score"] >= threshold:
             return {"env_steps": p["env_steps"], "train_seconds": p["train_seconds"], "snapshot": p["snapshot"]}
     return None
+
+
+def chosen(points: list[dict]) -> dict | None:
+    """The selection rule of every reported checkpoint: the snapshot with the best validation
+    score (the earliest of equal ones)."""
+    return max(sorted(points, key=lambda p: p["env_steps"]), key=lambda p: p["score"], default=None)
 
 
 def plot(report: dict, png: Path):
@@ -100,7 +113,8 @@ def main(argv=None):
     out = Path(args.out)
     old = json.loads(out.read_text()) if out.exists() else {}
     same = old.get("episodes") == args.episodes and old.get("seeds") == args.seeds
-    report = {"episodes": args.episodes, "seeds": args.seeds, "thresholds": args.thresholds, "runs": {},
+    report = {"episodes": args.episodes, "seeds": args.seeds, "thresholds": args.thresholds,
+              "within_minutes": args.within_minutes, "runs": {},
               "command": "python -m experiments.time_to_score " + " ".join(sys.argv[1:] if argv is None else argv)}
     labels = args.labels or [Path(r).name for r in args.runs]
     try:
@@ -108,10 +122,12 @@ def main(argv=None):
             done = {p["snapshot"]: p for p in old.get("runs", {}).get(label, {}).get("points", [])} if same else {}
             points, runner = [], None
             for snap in snapshots(run, args.stride):
+                info = json.loads((snap / "policy.json").read_text())
+                if args.within_minutes is not None and info["train_seconds"] > 60 * args.within_minutes:
+                    continue
                 if snap.name in done:
                     points.append(done[snap.name])
                     continue
-                info = json.loads((snap / "policy.json").read_text())
                 act, params, _ = load_policy_fn(snap)
                 if runner is None:  # one compilation per run: the parameters are an argument
                     runner = episode_runner(CC4Env(), act, collect_for_metrics, with_params=True)
@@ -126,7 +142,8 @@ def main(argv=None):
                 out.parent.mkdir(parents=True, exist_ok=True)
                 out.write_text(json.dumps(report, indent=1))  # progress is never lost
             report["runs"][label] = {"run": str(run), "points": points,
-                                     "first_reaching": {str(t): first_reaching(points, t) for t in args.thresholds}}
+                                     "first_reaching": {str(t): first_reaching(points, t) for t in args.thresholds},
+                                     "chosen": chosen(points)}
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -137,7 +154,9 @@ def main(argv=None):
     for label, run in report["runs"].items():
         reach = ", ".join(f"{t}: " + (f"{r['train_seconds'] / 60:.0f} min / {r['env_steps']:,} steps" if r else "not reached")
                           for t, r in run["first_reaching"].items())
-        print(f"{label}: {reach}")
+        best = run["chosen"]
+        print(f"{label}: {reach}; chosen " + (f"{best['snapshot']} ({best['train_seconds'] / 60:.1f} min): "
+                                            f"{best['score']:.1f} +- {best['score_se']:.1f}" if best else "none"))
     print(f"wrote {out} and {png}")
     return 0
 

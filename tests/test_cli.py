@@ -97,6 +97,20 @@ def test_unknown_config_key_is_reported(tmp_path, capsys):
     assert "unknown config key 'net.hiddne'" in err and "net.hidden" in err
 
 
+def test_an_algo_switch_is_checked_with_the_overrides_it_needs(tmp_path, capsys):
+    """The recipe's training signals that a baseline cannot take are switched off by ``--set`` in
+    the same command: the configuration is checked once every flag is in."""
+    def cfg(*extra):
+        return cc4_train.build_config(cc4_train.parse_args(["--preset", "strong", "--out", "x", *extra]))
+
+    flat = cfg("--algo", "ppo_flat", "--set", "aux.red_probe_coef=0")
+    assert (flat.algo, flat.aux.red_probe_coef, flat.aux.teacher_coef) == ("ppo_flat", 0.0, 1.0)
+    dqn = cfg("--set", "aux.teacher_coef=0", "--algo", "dqn_flat", "--set", "aux.red_probe_coef=0")
+    assert (dqn.algo, dqn.aux.teacher_coef) == ("dqn_flat", 0.0)
+    assert _train(tmp_path / "x", "--preset", "strong", "--algo", "ppo_flat") == 2
+    assert "aux.red_probe_coef needs a graph learner" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("preset", sorted(__import__("acdzero_jax.config", fromlist=["x"]).TRAIN_PRESETS))
 def test_search_switch_gives_a_valid_config_on_every_preset(preset):
     """``--search muzero`` is the paper's search on any preset (pUCT, Dirichlet 0.3/0.25, dynamic
@@ -182,6 +196,12 @@ def test_snapshots_validation_and_time_to_score(tmp_path, capsys):
     assert json.loads((run / "config.json").read_text())["saving"]["validate"] == 1
     reach = rep["runs"]["run"]["first_reaching"]
     assert reach["-1000000000.0"]["snapshot"] == "u000001" and reach["0.0"] is None
+    best = max(points, key=lambda p: p["score"])
+    assert rep["runs"]["run"]["chosen"]["score"] == best["score"]
+    first = (points[0]["train_seconds"] + points[1]["train_seconds"]) / 120  # a budget only the first snapshot fits
+    assert time_to_score.main(argv[:-2] + ["--out", str(tmp_path / "tts1.json"), "--within-minutes", str(first)]) == 0
+    within = json.loads((tmp_path / "tts1.json").read_text())["runs"]["run"]
+    assert [p["snapshot"] for p in within["points"]] == ["u000001"] and within["chosen"]["snapshot"] == "u000001"
     assert out.with_suffix(".png").exists()
     with pytest.raises(SystemExit):  # the reported tables' evaluation seed is never a validation seed
         time_to_score.parse_args(["--runs", str(run), "--seeds", "12345", "--out", str(out)])
@@ -207,6 +227,62 @@ def test_resume_keeps_the_runs_snapshot_and_checkpoint_intervals(tmp_path, capsy
     assert not (run / "snapshots" / "u000003").exists()
     assert json.loads((run / "config.json").read_text())["saving"]["snapshot_every"] == 0
     assert _train(tmp_path / "bad", "--checkpoint-every", "0") == 2
+
+
+def test_a_wall_clock_budget_stops_the_run_and_resume_keeps_it(tmp_path, capsys):
+    """``--max-minutes``: the run stops at the first update past its budget of training time, saved
+    there (policy and checkpoint); the budget is the run's own on ``--resume``, which then has
+    nothing left to train; the archive counts such a run as finished."""
+    from experiments import archive_run
+
+    run = tmp_path / "run"
+    assert _train(run, "--total-steps", "96", "--max-minutes", "1e-6") == 0
+    assert "stopping at update 1" in capsys.readouterr().out
+    meta = json.loads((run / "checkpoint" / "meta.json").read_text())
+    assert meta["update"] == 1 and (run / "policy.msgpack").exists()
+    assert json.loads((run / "config.json").read_text())["saving"]["max_minutes"] == 1e-6
+    assert json.loads((run / "policy.json").read_text())["update"] == 1
+    assert _train(run, "--resume") == 0
+    assert "nothing to train" in capsys.readouterr().out
+    assert json.loads((run / "checkpoint" / "meta.json").read_text())["update"] == 1
+    archive_run.main([str(run)])  # finished by its budget, though short of its planned updates
+    assert not (run / "checkpoint").exists()
+    assert _train(tmp_path / "bad", "--max-minutes", "0") == 2
+    assert "--max-minutes must be > 0" in capsys.readouterr().err
+
+
+def test_archive_run_keeps_what_the_results_need(tmp_path, capsys):
+    """A finished run folder made fit to commit: metrics gzipped (the same rows, floats to 6
+    digits), resumable state and snapshots removed, the policy still evaluable; a run that could
+    still be resumed is refused unless it was stopped on purpose."""
+    from acdzero_jax.checkpoint import read_metrics
+    from experiments import archive_run
+
+    run = tmp_path / "run"
+    assert _train(run, "--total-steps", "64", "--snapshot-every", "1") == 0
+    before = read_metrics(run)
+    meta = run / "checkpoint" / "meta.json"
+    info = json.loads(meta.read_text())
+    meta.write_text(json.dumps({**info, "update": 1}))  # as if interrupted at update 1 of 2
+    with pytest.raises(SystemExit, match="could still be resumed"):
+        archive_run.main([str(run)])
+    assert (run / "checkpoint").is_dir() and (run / "metrics.jsonl").exists()
+    archive_run.main([str(run), "--stopped"])
+    assert "removed checkpoint, snapshots" in capsys.readouterr().out
+    assert not (run / "metrics.jsonl").exists() and not (run / "checkpoint").exists()
+    assert not (run / "snapshots").exists() and (run / "policy.msgpack").exists()
+    after = read_metrics(run)
+    assert [r.keys() for r in after] == [r.keys() for r in before]
+    for a, b in zip(after, before):
+        for k, v in b.items():
+            if isinstance(v, float) and np.isfinite(v):
+                assert a[k] == pytest.approx(v, rel=1e-5), k
+            else:
+                assert a[k] == v or (v != v and a[k] != a[k]), k
+    assert cc4_eval.main(["--checkpoint", str(run), "--episodes", "1", "--batch", "1", "--out",
+                          str(tmp_path / "e.json")]) == 0
+    with pytest.raises(SystemExit, match="not a run folder"):
+        archive_run.main([str(tmp_path)])
 
 
 def test_reference_policies_and_blinding_from_the_command_line(tmp_path):

@@ -197,6 +197,11 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(_opt(argv, "--batch", 8), "--steps", 4), "--rounds", 1)
     elif name == "bench_agent":
         argv = argv + ["--quick"]
+    elif name == "archive_run":  # on a copy: the tiny run keeps its snapshots for the other commands
+        copy = os.path.join(os.path.dirname(str(run_dir)), "archived")
+        if os.path.isdir(str(run_dir)) and not os.path.exists(copy):
+            shutil.copytree(str(run_dir), copy)
+        argv = [str(copy) if a == str(run_dir) else a for a in argv]
     return argv, needs
 
 

@@ -1,6 +1,7 @@
 """The committed strong-defender checkpoints read the network: blinded they lose clearly, and seeing
 they beat the observation-blind floor (issue "A strong defender": blinding is a test of every
-recipe). Slow: 30 episodes per policy on validation seed 777 (never the evaluation seed 12345)."""
+recipe). Slow: 30 episodes per policy (100 paired ones for the recipe's blinded check) on validation
+seed 777 (never the evaluation seed 12345)."""
 import glob
 import os
 
@@ -10,13 +11,13 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PROBE = sorted(glob.glob(os.path.join(ROOT, "results", "checkpoints", "cpu_long_probe-seed*")))
 TEACHER = sorted(glob.glob(os.path.join(ROOT, "results", "checkpoints", "strong-seed*")))
-EPISODES, SEED = 30, 777
+EPISODES, PAIRED_EPISODES, SEED = 30, 100, 777
 
 
-def _scores(act) -> np.ndarray:
+def _scores(act, episodes: int = EPISODES) -> np.ndarray:
     from acdzero_jax.evaluation.protocol import evaluate_jax
 
-    return np.asarray(evaluate_jax(act, EPISODES, SEED, EPISODES)["scores"], np.float64)
+    return np.asarray(evaluate_jax(act, episodes, SEED, min(episodes, 50))["scores"], np.float64)
 
 
 def _margin(a: np.ndarray, b: np.ndarray) -> float:
@@ -36,9 +37,8 @@ def blind_floor():
 @pytest.mark.slow
 @pytest.mark.parametrize("run", PROBE, ids=os.path.basename)
 def test_a_strong_defender_reads_the_alerts(run, blind_floor):
-    """The previous recipe's defenders read their alerts. (The teacher recipe's do not: its actor
-    copies the Analyse -> Restore loop, which reads none; blinded, strong-seed0 scores as seeing on
-    seed 12345, -160.6 against -160.0 -- RESULTS.md. Its check is the next test's.)"""
+    """The previous recipe's defenders read their alerts, by a wide margin (-249 seeing against -876
+    blinded on seed 12345)."""
     from acdzero_jax.envs.cc4.rollout import blinded
     from acdzero_jax.loading import load_act
 
@@ -49,15 +49,25 @@ def test_a_strong_defender_reads_the_alerts(run, blind_floor):
     assert _margin(seeing, blind_floor) > 2.0, (seeing.mean(), blind_floor.mean())
 
 
+def _paired_margin(a: np.ndarray, b: np.ndarray) -> float:
+    """mean(a - b) in standard errors of the paired difference (the same episodes' keys)."""
+    d = a - b
+    return float(d.mean() / (d.std(ddof=1) / np.sqrt(len(d))))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("run", TEACHER, ids=os.path.basename)
-def test_a_strong_defender_reads_its_own_analyses(run):
-    """Without what its own Analyses found (the File nodes), the recipe's defender loses clearly."""
-    from acdzero_jax.envs.cc4.rollout import unanalysed
+def test_the_recipes_defender_reads_the_alerts_and_its_own_analyses(run):
+    """The recipe's defender reads the network: blinded (its alerts removed) it loses clearly, paired
+    on the same episodes; without what its own Analyses found (the File nodes) it loses far more. It
+    learned the alerts from a teacher that reads them, so the blinded loss is small beside the spread
+    of scores (7.8 +- 2.7 points on seed 12345, RESULTS.md): 100 paired episodes tell it apart."""
+    from acdzero_jax.envs.cc4.rollout import blinded, unanalysed
     from acdzero_jax.loading import load_act
 
     act, _ = load_act(run)
-    seeing, hidden = _scores(act), _scores(unanalysed(act))
+    seeing, blind, hidden = (_scores(f, PAIRED_EPISODES) for f in (act, blinded(act), unanalysed(act)))
+    assert _paired_margin(seeing, blind) > 2.0, (seeing.mean(), blind.mean())
     assert _margin(seeing, hidden) > 2.0, (seeing.mean(), hidden.mean())
 
 
