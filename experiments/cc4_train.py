@@ -252,9 +252,15 @@ class Logger:
     """metrics.jsonl writer (truncates lines beyond ``start_update`` on resume) + console/tqdm, with
     the time left at the recent pace and the latest validation score (``--validate``)."""
 
-    def __init__(self, out: Path, start_update: int, total_updates: int, progress: bool):
+    def __init__(self, out: Path, start_update: int, total_updates: int, progress: bool,
+                 max_minutes: float | None = None):
         self.path = out / "metrics.jsonl"
         _truncate_jsonl(self.path, start_update)
+        # a wall-clock budget (--max-minutes) bounds the time left: its seconds not yet trained
+        self.budget = None
+        if max_minutes is not None:
+            lines = self.path.read_text().splitlines() if self.path.exists() else []
+            self.budget = 60 * max_minutes - sum(json.loads(l)["seconds"] for l in lines if l.strip())
         self.f = self.path.open("a")
         self.total, self.recent, self.val, self.score = total_updates, [], None, float("nan")
         self.bar = None
@@ -280,6 +286,9 @@ class Logger:
             self.score = row["score"]  # the last finished training episodes' mean (episodes end every ~500 steps)
         self.recent = (self.recent + [row["seconds"]])[-50:]
         left = (self.total - row["update"]) * sum(self.recent) / len(self.recent)
+        if self.budget is not None:
+            self.budget -= row["seconds"]
+            left = max(0.0, min(left, self.budget))
         post = {"steps": row["env_steps"], "eps": row["episodes_total"],
                 "score": "-" if math.isnan(self.score) else f"{self.score:.0f}",
                 **({"val": f"{self.val['score']:.0f}@{self.val['snapshot']}"} if self.val else {}),
@@ -336,7 +345,8 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
             f"h{cfg.net.hidden}")
     print(f"training {cfg.algo}{'/' + cfg.ablate if cfg.ablate else ''} ({what}) for {n_updates} updates x "
           f"{cfg.steps_per_update} env-steps -> {out}", flush=True)
-    log = Logger(out, start, n_updates, progress=not args.no_progress) if main_process else None
+    log = Logger(out, start, n_updates, progress=not args.no_progress, max_minutes=args.max_minutes) \
+        if main_process else None
     validator = Validator(out, args.validate, args.validate_seed, start) if main_process and args.validate else None
     all_finite = jax.jit(lambda p: jax.tree.reduce(lambda a, x: a & jax.numpy.isfinite(x).all(), p, True))
     train_seconds = sum(json.loads(l)["seconds"] for l in (out / "metrics.jsonl").read_text().splitlines()

@@ -251,6 +251,18 @@ def test_a_wall_clock_budget_stops_the_run_and_resume_keeps_it(tmp_path, capsys)
     assert "--max-minutes must be > 0" in capsys.readouterr().err
 
 
+def test_the_progress_line_counts_the_time_left_within_the_budget(tmp_path, capsys):
+    """With ``--max-minutes`` the time left is the budget's rest when that comes first."""
+    row = {"update": 1, "env_steps": 512, "episodes_total": 0, "score": float("nan"), "seconds": 60.0,
+           "env_steps_per_s": 8.5}
+    for budget, left in ((None, "left=16666h"), (31.0, "left=0h30m")):
+        (tmp_path / "metrics.jsonl").unlink(missing_ok=True)
+        log = cc4_train.Logger(tmp_path, 0, 10**6, progress=False, max_minutes=budget)
+        log.log(row)
+        log.close()
+        assert left in capsys.readouterr().out
+
+
 def test_archive_run_keeps_what_the_results_need(tmp_path, capsys):
     """A finished run folder made fit to commit: metrics gzipped (the same rows, floats to 6
     digits), resumable state and snapshots removed, the policy still evaluable; a run that could
