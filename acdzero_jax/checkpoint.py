@@ -74,8 +74,9 @@ def archive_run(run_dir: str | Path, digits: int = 6, keep_state: bool = False, 
     meta = run_dir / "checkpoint" / "meta.json"
     if meta.exists() and not (keep_state or stopped):
         saved = json.loads((run_dir / "config.json").read_text())
-        train = saved.get("train", {})
-        planned = max(1, train.get("total_env_steps", 0) // max(1, train.get("n_envs", 1) * train.get("rollout_steps", 1)))
+        from acdzero_jax.config import from_dict
+
+        planned = from_dict(saved["train"]).n_updates
         update = json.loads(meta.read_text()).get("update", 0)
         budget = saved.get("saving", {}).get("max_minutes")  # a run given a wall-clock budget ends there
         spent = sum(r.get("seconds", 0.0) for r in read_metrics(run_dir)[:update]) if budget else 0.0
