@@ -1,9 +1,16 @@
 """The paper's result tables and learning curves, from finished run folders.
 
-    python -m experiments.paper_tables [--runs results/runs] [--reference results/reference] [--out results]
+    python -m experiments.paper_tables [--tables results/tables] [--runs results/runs] [--out results]
 
-Reads every ``RUNS/<name>-s<seed>/`` that has an ``eval.json`` (written by ``experiments.cc4_eval``
-through ``experiments.run_suite``), and the reference policies' evaluations
+Two studies. The paper's tables at the recipe's budget (``TABLES/<name>-s<seed>/``, made by
+``experiments.run_suite``: 60 minutes of training per run, each run's checkpoint chosen on the
+validation seed within the hour, its ``eval.json`` / ``eval_search.json`` on 12345) go to
+``OUT/tables/``: ``table_main.md`` (Table I), ``table_ablation.md`` (Table II), each with the
+paper's claims tested with their standard errors, ``time_to_score.png`` (every method's validation
+score against training wall-clock: each seed, and the mean over seeds with the range shaded) and
+``tables.json``. The small-budget study (300,032 env-steps per run) reads every
+``RUNS/<name>-s<seed>/`` that has an ``eval.json`` (written by ``experiments.cc4_eval``
+through ``experiments.run_suite --suite small``), and the reference policies' evaluations
 ``REFERENCE/<policy>.json`` (``cc4_eval --policy NAME --seed 12345 --episodes 100``: Sleep, the
 observation-blind floor every trained defender must clear, the alert heuristic), and writes
 
@@ -16,6 +23,9 @@ observation-blind floor every trained defender must clear, the alert heuristic),
   changed setting, evaluated on the validation eval seed 777 by ``cc4_eval --out
   eval_val777.json``; each row names the exact command that trained it);
 * ``OUT/learning_curves.png`` and ``OUT/tables.json`` (every number in the tables).
+
+In the recipe's tables the reward is +- the standard error over seeds (the plan's comparison);
+in the small-budget study +- the standard deviation over seeds.
 
 Nothing here is typed in by hand except the paper's own figures (``PAPER``), labelled as such.
 """
@@ -51,6 +61,17 @@ ABLATION_ROWS = [
     ("acdzero-no_mcts", "eval.json", "w/o MCTS (Gumbel budget)"),
     ("acdzero-no_distill", "eval.json", "w/o distillation (Gumbel budget)"),
 ]
+# The paper's tables at the recipe's budget (results/tables/PLAN.md; experiments.run_suite --suite tables)
+RECIPE_MAIN_ROWS = [("dqn_flat", "eval.json", "DQN (flat)"), ("ppo_flat", "eval.json", "PPO (flat)"),
+                    ("gcn_ppo", "eval.json", "GCN (graph PPO)"), ("acdzero", "eval.json", "ACDZero (distilled actor)"),
+                    ("acdzero", "eval_search.json", "ACDZero (+ Gumbel search at deployment)")]
+RECIPE_ABLATION_ROWS = [("acdzero", "eval.json", "full agent (Gumbel search, the recipe)"),
+                        ("acdzero-no_mcts", "eval.json", "w/o MCTS"),
+                        ("acdzero-no_distill", "eval.json", "w/o distillation"),
+                        ("acdzero_muzero", "eval.json", "full agent, the paper's pUCT search"),
+                        ("acdzero_muzero-no_dirichlet", "eval.json", "w/o Dirichlet (pUCT)"),
+                        ("acdzero_muzero-fixed_c1", "eval.json", "w/o dynamic c1 (pUCT)")]
+RECIPE_SEEDS = 3  # the plan's seeds per row; a row with fewer says so
 METRICS = [("clean_hosts", "clean hosts", ".3f"), ("non_escalated", "non-escalated", ".3f"),
            ("recovery_precision", "recovery precision", ".3f"), ("mean_ttr", "mean TTR", ".1f"),
            ("impact_count", "impacts/ep", ".2f"), ("recovery_error", "recovery error %", ".1f")]
@@ -58,6 +79,9 @@ REFERENCE_ROWS = [("sleep", "Sleep (reference policy)"),
                   ("blind_recover", "Blind Remove/Restore (reference floor: reads no alert)"),
                   ("alert_restore", "Alert -> Restore heuristic (reference policy)"),
                   ("analyse_restore", "Analyse -> Restore loop (reference policy: the leaderboard's level)")]
+# the recipe's tables also show the policy its learners distil (aux.teacher)
+RECIPE_REFERENCE_ROWS = REFERENCE_ROWS + [
+    ("analyse_alerted_restore", "Analyse -> Restore, alerted hosts first (reference policy: the recipe's teacher)")]
 _RUN = re.compile(r"^(?P<group>.+)-s(?P<seed>\d+)$")
 
 
@@ -74,61 +98,81 @@ def collect(runs: Path) -> dict:
     return found
 
 
-def summarise(entries) -> dict:
+def summarise(entries, se: bool = False) -> dict:
+    """One row: the mean over seeds of each seed's mean, +- the std over seeds (``se``: the standard
+    error over seeds; with one seed, the std or standard error over its episodes)."""
     means = [e["score_mean"] for _, e, _ in entries]
     n = len(means)
     mean = sum(means) / n
     if n > 1:
-        spread, spread_kind = math.sqrt(sum((x - mean) ** 2 for x in means) / (n - 1)), "std over seeds"
+        spread = math.sqrt(sum((x - mean) ** 2 for x in means) / (n - 1)) / (math.sqrt(n) if se else 1)
+        spread_kind = "se over seeds" if se else "std over seeds"
+    elif se:
+        spread, spread_kind = entries[0][1]["score_se"], "se over episodes"
     else:
         spread, spread_kind = entries[0][1]["score_std"], "std over episodes"
     metrics = {k: sum(e["metrics"][k] for _, e, _ in entries) / n for k, _, _ in METRICS}
-    steps = [json.loads((d / "policy.json").read_text()).get("env_steps") if (d / "policy.json").exists() else None
-             for _, _, d in entries]
-    return {"score": mean, "spread": spread, "spread_kind": spread_kind, "seeds": sorted(s for s, _, _ in entries),
+    policies = [json.loads((d / "policy.json").read_text()) if (d / "policy.json").exists() else {}
+                for _, _, d in entries]
+    return {"score": mean, "spread": spread, "spread_kind": spread_kind, "seeds": [s for s, _, _ in entries],
             "seed_means": means, "episodes": sum(e["episodes"] for _, e, _ in entries), "metrics": metrics,
-            "train_env_steps": steps}
+            "train_env_steps": [q.get("env_steps") for q in policies],
+            "train_minutes": [q["train_seconds"] / 60 if "train_seconds" in q else None for q in policies]}
 
 
 def collect_reference(folder: Path) -> dict:
     """``{policy: eval_dict}`` of the reference policies evaluated into ``folder``."""
     if not folder.is_dir():
         return {}
-    return {name: json.loads((folder / f"{name}.json").read_text()) for name, _ in REFERENCE_ROWS
+    return {name: json.loads((folder / f"{name}.json").read_text()) for name, _ in RECIPE_REFERENCE_ROWS
             if (folder / f"{name}.json").exists()}
 
 
-def reference_lines(reference: dict, n_cols: int, paper: bool) -> tuple[list[str], list]:
+def reference_lines(reference: dict, n_cols: int, paper: bool, recipe: bool = False) -> tuple[list[str], list]:
+    """The reference policies' rows (not trained): +- the std over episodes (``recipe``: the standard
+    error over episodes, "-" for the training columns)."""
     lines, out = [], []
-    for name, label in REFERENCE_ROWS:
+    spread, kind = ("score_se", "se over episodes") if recipe else ("score_std", "std over episodes")
+    for name, label in RECIPE_REFERENCE_ROWS if recipe else REFERENCE_ROWS:
         if name not in reference:
             continue
         e = reference[name]
-        cells = [label, f"{e['score_mean']:.1f} +- {e['score_std']:.1f}", "-", "0"] + ([""] if paper else [])
-        cells += [format(e["metrics"][k], fmt) for k, _, fmt in METRICS]
+        cells = ([label, f"{e['score_mean']:.1f} +- {e[spread]:.1f}", "-"] + (["-", "-"] if recipe else ["0"])
+                 + ([""] if paper else []) + [format(e["metrics"][k], fmt) for k, _, fmt in METRICS])
         assert len(cells) == n_cols
         lines.append("| " + " | ".join(cells) + " |")
-        out.append({"group": f"reference:{name}", "label": label, "score": e["score_mean"], "spread": e["score_std"],
-                    "spread_kind": "std over episodes", "episodes": e["episodes"], "eval_seed": e.get("seed"),
+        out.append({"group": f"reference:{name}", "label": label, "score": e["score_mean"], "spread": e[spread],
+                    "spread_kind": kind, "episodes": e["episodes"], "eval_seed": e.get("seed"),
                     "metrics": {k: e["metrics"][k] for k, _, _ in METRICS}})
     return lines, out
 
 
-def table(rows, found, paper: bool, reference: dict | None = None) -> tuple[str, list]:
-    head = (["agent", "reward (ours)", "seeds", "env-steps"] + (["reward (paper)"] if paper else [])
+def table(rows, found, paper: bool, reference: dict | None = None, recipe: bool = False) -> tuple[str, list]:
+    """One of the tables: a row per ``(group, eval_file, label)``, a row not run saying so.
+    ``recipe``: the recipe's study, +- the standard error over seeds, and each seed's training
+    minutes and env-steps at its chosen checkpoint (otherwise +- the std, and the env-steps)."""
+    cols = ["chosen at (min of training)", "env-steps (chosen)"] if recipe else ["env-steps"]
+    head = (["agent", "reward (ours)", "seeds", *cols] + (["reward (paper)"] if paper else [])
             + [h for _, h, _ in METRICS])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    ref_lines, out = reference_lines(reference or {}, len(head), paper)
+    ref_lines, out = reference_lines(reference or {}, len(head), paper, recipe)
     lines += ref_lines
     for group, f, label in rows:
         if (group, f) not in found:
-            lines.append("| " + " | ".join([label, "not run"] + [""] * (len(head) - 2)) + " |")
+            short = [f"0 of {RECIPE_SEEDS}"] if recipe else []
+            lines.append("| " + " | ".join([label, "not run", *short] + [""] * (len(head) - 2 - len(short))) + " |")
             continue
-        s = summarise(found[(group, f)])
+        s = summarise(found[(group, f)], se=recipe)
+        n = len(s["seeds"])
         p = PAPER.get(group) if f == "eval.json" else None
-        steps = sorted({x for x in s["train_env_steps"] if x})
-        cells = [label, f"{s['score']:.1f} +- {s['spread']:.1f}", str(len(s["seeds"])),
-                 "/".join(f"{x:,}" for x in steps) or "?"]
+        if recipe:
+            cells = [label, f"{s['score']:.1f} +- {s['spread']:.1f}" + ("" if n > 1 else " (se over episodes)"),
+                     str(n) if n >= RECIPE_SEEDS else f"{n} of {RECIPE_SEEDS}",
+                     " / ".join("?" if m is None else f"{m:.0f}" for m in s["train_minutes"]),
+                     " / ".join("?" if x is None else f"{x / 1e6:.2f}M" for x in s["train_env_steps"])]
+        else:
+            steps = sorted({x for x in s["train_env_steps"] if x})
+            cells = [label, f"{s['score']:.1f} +- {s['spread']:.1f}", str(n), "/".join(f"{x:,}" for x in steps) or "?"]
         if paper:
             cells.append("" if p is None else (f"{p[0]:.2f}" + (f" +- {p[1]:.2f}" if p[1] else "")))
         cells += [format(s["metrics"][k], fmt) for k, _, fmt in METRICS]
@@ -138,6 +182,128 @@ def table(rows, found, paper: bool, reference: dict | None = None) -> tuple[str,
 
 
 LEVER_EVAL = "eval_val777.json"
+
+
+def difference(found, a, b, paired: bool = False) -> dict | None:
+    """Row ``a`` minus row ``b`` (each ``(group, eval_file)``): the difference of the means over
+    seeds, with its standard error (``paired``: over the seeds' differences, the rows sharing
+    seeds; otherwise sqrt(var_a / n_a + var_b / n_b), the variances over the seeds' means)."""
+    if a not in found or b not in found:
+        return None
+    xa = {s: e["score_mean"] for s, e, _ in found[a]}
+    xb = {s: e["score_mean"] for s, e, _ in found[b]}
+
+    def var(xs):
+        m = sum(xs) / len(xs)
+        return sum((x - m) ** 2 for x in xs) / (len(xs) - 1) if len(xs) > 1 else float("nan")
+
+    ma, mb = sum(xa.values()) / len(xa), sum(xb.values()) / len(xb)
+    if paired:
+        common = sorted(set(xa) & set(xb))
+        d = [xa[s] - xb[s] for s in common]
+        diff, se, n = sum(d) / len(d), math.sqrt(var(d) / len(d)), (len(common), len(common))
+    else:
+        diff, se, n = ma - mb, math.sqrt(var(list(xa.values())) / len(xa) + var(list(xb.values())) / len(xb)), \
+            (len(xa), len(xb))
+    return {"a": ma, "b": mb, "diff": diff, "se": se, "z": diff / se if se > 0 else float("nan"), "seeds": n}
+
+
+# (claim, row a, row b, paired, what holds: "greater" a > b by 2 SE, "equal" |a - b| < 2 SE, "not_below" a >= b - 2 SE)
+CLAIMS = [
+    ("ACDZero (actor) > GCN", ("acdzero", "eval.json"), ("gcn_ppo", "eval.json"), False, "greater"),
+    ("w/o MCTS = GCN", ("acdzero-no_mcts", "eval.json"), ("gcn_ppo", "eval.json"), False, "equal"),
+    ("GCN > PPO (flat)", ("gcn_ppo", "eval.json"), ("ppo_flat", "eval.json"), False, "greater"),
+    ("PPO (flat) > DQN (flat)", ("ppo_flat", "eval.json"), ("dqn_flat", "eval.json"), False, "greater"),
+    ("search at deployment >= the actor", ("acdzero", "eval_search.json"), ("acdzero", "eval.json"), True, "not_below"),
+    ("full agent > w/o MCTS", ("acdzero", "eval.json"), ("acdzero-no_mcts", "eval.json"), False, "greater"),
+    ("full agent > w/o distillation", ("acdzero", "eval.json"), ("acdzero-no_distill", "eval.json"), False, "greater"),
+    ("full pUCT agent > w/o Dirichlet", ("acdzero_muzero", "eval.json"), ("acdzero_muzero-no_dirichlet", "eval.json"),
+     False, "greater"),
+    ("full pUCT agent > w/o dynamic c1", ("acdzero_muzero", "eval.json"), ("acdzero_muzero-fixed_c1", "eval.json"),
+     False, "greater"),
+]
+
+
+def claims(found) -> tuple[str, list]:
+    """The paper's orderings, each tested with its standard error (a claim holds at 2 SE)."""
+    lines = ["| the paper's claim | A | B | A - B | SE | A - B in SE | seeds (A, B) | holds here |",
+             "|---|---|---|---|---|---|---|---|"]
+    out = []
+    for name, a, b, paired, kind in CLAIMS:
+        d = difference(found, a, b, paired)
+        if d is None:
+            lines.append(f"| {name} | | | | | | | not measured (a row is not run) |")
+            out.append({"claim": name, "holds": None})
+            continue
+        z = d["z"]
+        if z != z:  # nan: a row with one seed has no SE over seeds
+            holds = "not testable (one seed)"
+        elif kind == "greater":
+            holds = "yes" if z >= 2 else ("no: reversed" if z <= -2 else "no: within 2 SE")
+        elif kind == "equal":
+            holds = "yes: within 2 SE" if abs(z) < 2 else "no"
+        else:
+            holds = "yes" if z > -2 else "no: below"
+        rel = f" (GCN's loss / ACDZero's - 1: {d['b'] / d['a'] - 1:+.0%}; the paper: +29%)" \
+            if name.startswith("ACDZero (actor) > GCN") and d["a"] < 0 else ""
+        se_cells = f"{d['se']:.1f} | {z:+.1f}" if z == z else "- | -"
+        lines.append(f"| {name}{rel} | {d['a']:.1f} | {d['b']:.1f} | {d['diff']:+.1f} | {se_cells} | "
+                     f"{d['seeds'][0]}, {d['seeds'][1]}{' (paired)' if paired else ''} | {holds} |")
+        out.append({"claim": name, **d, "paired": paired, "holds": holds})
+    return "\n".join(lines), out
+
+
+def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], references: dict | None = None,
+                       thresholds=(-250, -200, -150)):
+    """Every method's validation score against training wall-clock (each run's ``time_to_score.json``):
+    thin lines each seed, a thick line the mean over seeds where all have a snapshot, shaded their
+    range; ``references`` (label: score on the same validation seed) as dashed lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 2, figsize=(15, 5.2))
+    for ax in axes:  # the whole range, and the strong methods near the loops
+        for i, (g, label) in enumerate(groups):
+            curves = []
+            for d in sorted(runs.glob(f"{g}-s*")):
+                m = _RUN.match(d.name)
+                if not m or m["group"] != g or not (d / "time_to_score.json").exists():
+                    continue
+                run = json.loads((d / "time_to_score.json").read_text())["runs"].get(d.name)
+                pts = sorted(run["points"], key=lambda q: q["train_seconds"]) if run else []
+                if pts:
+                    curves.append((np.array([q["train_seconds"] / 60 for q in pts]),
+                                   np.array([q["score"] for q in pts])))
+            if not curves:
+                continue
+            colour = f"C{i % 10}"
+            for x, y in curves:
+                ax.plot(x, y, color=colour, lw=0.6, alpha=0.5)
+            lo, hi = max(x[0] for x, _ in curves), min(x[-1] for x, _ in curves)
+            grid = np.linspace(lo, hi, 100) if hi > lo else np.array([lo])
+            ys = np.stack([np.interp(grid, x, y) for x, y in curves])
+            ax.plot(grid, ys.mean(0), color=colour, lw=2, label=f"{label} ({len(curves)} seed{'s' * (len(curves) > 1)})")
+            if len(curves) > 1:
+                ax.fill_between(grid, ys.min(0), ys.max(0), color=colour, alpha=0.15)
+        for th in thresholds:
+            ax.axhline(th, color="grey", lw=0.6, ls=":")
+        for j, (label, score) in enumerate((references or {}).items()):
+            ax.axhline(score, color="black", lw=0.9, ls=("--", "-.")[j % 2], label=label)
+        ax.set(xlabel="training wall-clock (minutes; two runs sharing a 2-core CPU)",
+               ylabel="validation score (50 episodes, seed 777)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylim(bottom=max(axes[0].get_ylim()[0], -2500))
+    axes[0].set_title("every method (mean over seeds, range shaded; thin: each seed)")
+    axes[1].set_ylim(-350, -100)
+    axes[1].set_title("near the reference loops")
+    axes[1].legend(fontsize=8, loc="lower right")
+    fig.suptitle("Time to score: the actor's validation score against training wall-clock")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def retyped(cmd: str, saved_train: dict) -> str:
@@ -226,29 +392,75 @@ def plot_curves(runs: Path, path: Path, groups: list[str]):
     plt.close(fig)
 
 
+def recipe_study(tables: Path, out: Path, reference: dict, reference_dir: Path) -> dict | None:
+    """Tables I and II at the recipe's budget, their claims and the time-to-score figure, into ``out``."""
+    found = collect(tables) if tables.is_dir() else {}
+    if not found:
+        return None
+    out.mkdir(parents=True, exist_ok=True)
+    note = ("Rewards: mean over seeds of each seed's 100-episode mean (official protocol, eval seed 12345), +- the "
+            "standard error over seeds (over episodes for a row with one seed, and for the reference policies, which "
+            "are not trained). Every run trained for the recipe's 3,000,192 env-steps or 60 minutes, whichever came "
+            "first (two runs sharing a 2-core CPU; the recipe's own seeds, trained before the plan, ran on to 3M), "
+            "and its checkpoint is the snapshot with the best score on 50 episodes of the validation seed 777 "
+            "among those made within the hour (`results/tables/PLAN.md`); 'chosen at' gives each seed's. "
+            "Metrics: mean over seeds. Made by `python -m experiments.run_suite` (two workers) then "
+            f"`python -m experiments.paper_tables --tables {tables}`.")
+    main_md, main_rows = table(RECIPE_MAIN_ROWS, found, paper=True, reference=reference, recipe=True)
+    abl_md, abl_rows = table(RECIPE_ABLATION_ROWS, found, paper=False, reference=reference, recipe=True)
+    claims_md, claim_rows = claims(found)
+    (out / "table_main.md").write_text("# Table I at the recipe's budget\n\n" + note + " Paper figures are as "
+                                       "reported in the paper, not measured here.\n\n" + main_md + "\n")
+    (out / "table_ablation.md").write_text("# Table II at the recipe's budget\n\n" + note + "\n\n" + abl_md + "\n")
+    (out / "claims.md").write_text(
+        "# The paper's claims at the recipe's budget\n\nA - B: the difference of the rows' means over seeds, SE "
+        "sqrt(var_A / n_A + var_B / n_B) over the seeds' means (paired: over the seeds' differences); a claim holds "
+        "at 2 SE. Made by `python -m experiments.paper_tables`.\n\n" + claims_md + "\n")
+    labels = {}  # one curve per job, under its first row's label
+    for g, f, label in RECIPE_MAIN_ROWS + RECIPE_ABLATION_ROWS:
+        labels.setdefault(g, label)
+    groups = list(labels.items())
+    val = {}  # the reference loops on the validation seed (100 episodes), for scale
+    for name, label in (("analyse_restore", "Analyse -> Restore loop"), ("analyse_alerted_restore", "the teacher")):
+        f = reference_dir / "val777" / f"{name}.json"
+        if f.exists():
+            val[f"{label} (100 ep. of 777)"] = json.loads(f.read_text())["score_mean"]
+    plot_time_to_score(tables, out / "time_to_score.png", groups, val)
+    (out / "tables.json").write_text(json.dumps({"main": main_rows, "ablation": abl_rows, "claims": claim_rows,
+                                                 "paper": PAPER}, indent=1))
+    print(main_md, "\n\n" + abl_md, "\n\n" + claims_md)
+    return {"files": [out / f for f in ("table_main.md", "table_ablation.md", "claims.md", "time_to_score.png",
+                                        "tables.json")]}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--runs", default="results/runs")
+    p.add_argument("--tables", default="results/tables",
+                   help="the recipe's study (run folders of run_suite --suite tables)")
+    p.add_argument("--runs", default="results/runs", help="the small-budget study (run_suite --suite small)")
     p.add_argument("--reference", default="results/reference",
                    help="folder of reference-policy evaluations (<policy>.json)")
     p.add_argument("--levers", default="results/levers", help="folder of lever runs (eval_val777.json each)")
-    p.add_argument("--out", default="results")
+    p.add_argument("--out", default="results", help="the small-budget tables go here, the recipe's to OUT/tables")
     a = p.parse_args(argv)
     runs, out = Path(a.runs), Path(a.out)
     if not runs.is_dir():
-        print(f"error: --runs {runs} is not a directory (run `python -m experiments.run_suite` first)",
+        print(f"error: --runs {runs} is not a directory (run `python -m experiments.run_suite --suite small` first)",
               file=sys.stderr)
         return 2
     found = collect(runs)
     if not found:
         print(f"error: no evaluated runs (NAME-sSEED/eval.json) under {runs}", file=sys.stderr)
         return 2
+    reference = collect_reference(Path(a.reference))
+    recipe = recipe_study(Path(a.tables), out / "tables", reference, Path(a.reference))
+    if recipe is None:
+        print(f"note: no evaluated runs under --tables {a.tables}; the recipe's tables are not made", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     note = ("Rewards: mean over seeds of each seed's 100-episode mean (official protocol, eval seed 12345), "
             "+- std over seeds (over episodes when there is one seed, and for the reference policies, which "
             "are not trained). Metrics: mean over seeds. "
             f"Made by `python -m experiments.paper_tables --runs {runs}`.")
-    reference = collect_reference(Path(a.reference))
     main_md, main_rows = table(MAIN_ROWS, found, paper=True, reference=reference)
     abl_md, abl_rows = table(ABLATION_ROWS, found, paper=False, reference=reference)
     (out / "table_main.md").write_text("# Main table\n\n" + note + " Paper figures are as reported in the paper, "
@@ -264,9 +476,9 @@ def main(argv=None):
                                                  "paper": PAPER}, indent=1))
     groups = sorted({g for g, _ in found})
     plot_curves(runs, out / "learning_curves.png", groups)
-    print(main_md, "\n\n" + abl_md)
-    print(f"\nwrote {out / 'table_main.md'}, {out / 'table_ablation.md'}, {out / 'tables.json'}, "
-          f"{out / 'learning_curves.png'}")
+    print("\n" + main_md, "\n\n" + abl_md)
+    written = [out / f for f in ("table_main.md", "table_ablation.md", "tables.json", "learning_curves.png")]
+    print("\nwrote " + ", ".join(map(str, written + (recipe["files"] if recipe else []))))
     return 0
 
 

@@ -1,6 +1,8 @@
 """The committed tables are what ``paper_tables`` makes from ``results/``, and README.md /
 RESULTS.md show them as made (every table row appears verbatim)."""
+import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -8,6 +10,7 @@ from experiments import paper_tables
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TABLES = ("table_main.md", "table_ablation.md", "table_levers.md")
+RECIPE = ("tables/table_main.md", "tables/table_ablation.md", "tables/claims.md")
 
 
 @pytest.fixture(scope="module")
@@ -22,13 +25,13 @@ def made(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("name", TABLES)
+@pytest.mark.parametrize("name", TABLES + RECIPE)
 def test_committed_table_is_what_paper_tables_makes(made, name):
     with open(os.path.join(ROOT, "results", name)) as f, open(made / name) as g:
         assert f.read() == g.read(), f"results/{name} is stale: re-run python -m experiments.paper_tables"
 
 
-@pytest.mark.parametrize("doc,names", [("README.md", ("table_main.md",)), ("RESULTS.md", TABLES)])
+@pytest.mark.parametrize("doc,names", [("README.md", ("tables/table_main.md",)), ("RESULTS.md", TABLES + RECIPE)])
 def test_documents_show_the_tables_as_made(made, doc, names):
     text = open(os.path.join(ROOT, doc)).read()
     for name in names:
@@ -50,3 +53,117 @@ def test_a_lever_command_is_retyped_under_a_moved_preset_name():
     ablated = to_dict(paper_tables.dataclasses.replace(TRAIN_PRESETS[new], ablate="no_mcts").resolved())
     assert paper_tables.retyped(f"--preset {old} --ablate no_mcts", ablated) == f"--preset {new} --ablate no_mcts"
     assert paper_tables.retyped("--preset cpu --seed 0", saved) == "--preset cpu --seed 0"  # not moved: as typed
+
+
+def _found(rows):
+    """``collect``'s shape from ``{(group, eval_file): {seed: score_mean}}``."""
+    return {k: [(seed, {"score_mean": x}, None) for seed, x in v.items()] for k, v in rows.items()}
+
+
+def test_differences_between_rows_carry_their_standard_errors():
+    a, b = ("acdzero", "eval.json"), ("gcn_ppo", "eval.json")
+    found = _found({a: {0: -140.0, 1: -150.0, 2: -145.0}, b: {0: -200.0, 1: -180.0}})
+    d = paper_tables.difference(found, a, b)
+    assert d["diff"] == pytest.approx(-145.0 + 190.0)
+    assert d["se"] == pytest.approx((25.0 / 3 + 200.0 / 2) ** 0.5)  # var over seeds' means: 25 and 200
+    assert d["seeds"] == (3, 2)
+    s = ("acdzero", "eval_search.json")
+    found = _found({a: {0: -140.0, 1: -150.0, 2: -145.0}, s: {0: -139.0, 1: -148.0, 2: -145.0}})
+    d = paper_tables.difference(found, s, a, paired=True)  # over the seeds' differences 1, 2, 0
+    assert d["diff"] == pytest.approx(1.0) and d["se"] == pytest.approx((1.0 / 3) ** 0.5)
+    assert paper_tables.difference(found, a, ("gcn_ppo", "eval.json")) is None
+
+
+def test_a_claim_holds_only_at_two_standard_errors():
+    acd, gcn = ("acdzero", "eval.json"), ("gcn_ppo", "eval.json")
+    clear = _found({acd: {0: -140.0, 1: -150.0, 2: -145.0}, gcn: {0: -200.0, 1: -190.0, 2: -195.0}})
+    close = _found({acd: {0: -140.0, 1: -150.0, 2: -145.0}, gcn: {0: -150.0, 1: -140.0, 2: -155.0}})
+    one_seed = _found({acd: {0: -140.0}, gcn: {0: -200.0}})
+    verdict = {name: {r["claim"]: r["holds"] for r in paper_tables.claims(f)[1]}
+               for name, f in (("clear", clear), ("close", close), ("one", one_seed))}
+    claim = "ACDZero (actor) > GCN"
+    assert verdict["clear"][claim] == "yes"
+    assert verdict["close"][claim] == "no: within 2 SE"
+    assert verdict["one"][claim] == "not testable (one seed)"
+    assert verdict["clear"]["w/o MCTS = GCN"] is None  # a row not run is not a verdict
+    md = paper_tables.claims(clear)[0]
+    assert "- 1: +34%; the paper: +29%" in md  # GCN's loss relative to ACDZero's: 195 / 145 - 1
+
+
+def test_a_row_short_of_seeds_is_in_the_table_and_says_so(tmp_path):
+    run = tmp_path / "gcn_ppo-s0"
+    run.mkdir()
+    metrics = {k: 0.5 for k, _, _ in paper_tables.METRICS}
+    (run / "eval.json").write_text(json.dumps({"score_mean": -190.0, "score_se": 4.0, "score_std": 40.0,
+                                               "episodes": 100, "metrics": metrics}))
+    (run / "policy.json").write_text(json.dumps({"env_steps": 1_500_000, "train_seconds": 1800.0}))
+    md, rows = paper_tables.table(paper_tables.RECIPE_MAIN_ROWS, paper_tables.collect(tmp_path), paper=True,
+                                   recipe=True)
+    gcn = next(line for line in md.split("\n") if line.startswith("| GCN"))
+    assert "-190.0 +- 4.0 (se over episodes)" in gcn and "| 1 of 3 |" in gcn and "| 30 |" in gcn and "1.50M" in gcn
+    assert "| DQN (flat) | not run | 0 of 3 |" in md
+    assert rows[0]["spread_kind"] == "se over episodes"
+
+
+def test_the_suite_runs_the_plans_jobs_in_the_plans_order():
+    from experiments import run_suite
+
+    names = list(run_suite.TABLES)
+    jobs = list(run_suite._TABLE_JOBS)
+    assert names[:3] == ["acdzero-s0", "acdzero-s1", "acdzero-s2"]  # no training: selection and evaluation
+    assert names[3:] == [f"{j}-s{s}" for s in (0, 1, 2) for j in jobs]  # seed 0 of every job in table order, ...
+    for name, job in run_suite.TABLES.items():
+        args = list(job.train)
+        if job.source:  # trained before the plan, with no wall-clock budget; selected within the hour
+            assert "--max-minutes" not in args
+            continue
+        assert args[args.index("--max-minutes") + 1] == "60"
+        assert args[args.index("--snapshot-every") + 1] == ("50" if "muzero" in name else "150")
+
+
+def test_the_committed_runs_were_trained_by_the_suites_commands():
+    """Each run folder of the recipe's tables was trained by its job's command; the recipe's seeds,
+    trained before the plan under the preset's former name, by a command that gives the same
+    configuration as the job's today."""
+    from acdzero_jax.config import to_dict
+    from experiments import cc4_train, run_suite
+
+    def args_of(command):
+        words = command.split()[3:]  # after python -m experiments.cc4_train
+        return [w for i, w in enumerate(words) if w not in ("--out", "--no-progress", "--resume")
+                and words[i - 1] != "--out"]
+
+    checked = 0
+    for name, job in run_suite.TABLES.items():
+        cfg = Path(ROOT, job.source or Path("results", "tables", name), "config.json")
+        if not cfg.exists():
+            continue
+        saved = json.loads(cfg.read_text())
+        if job.source:
+            today = to_dict(cc4_train.build_config(cc4_train.parse_args(list(job.train) + ["--out", "x"])).resolved())
+            assert today == saved["train"], name
+        else:
+            assert args_of(saved["command"]) == list(job.train), name
+        checked += 1
+    assert checked >= 4  # ppo_flat-s0 and the recipe's three seeds at least
+
+
+def test_a_job_held_by_a_living_worker_is_not_taken(tmp_path):
+    import subprocess
+    import sys
+
+    from experiments import run_suite
+
+    out = tmp_path / "run-s0"
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        out.mkdir()
+        (out / ".suite.pid").write_text(str(other.pid))
+        assert not run_suite.take(out)  # another worker has it
+    finally:
+        other.kill()
+        other.wait()
+    assert run_suite.take(out)  # its worker is gone: a stale lock is taken over
+    assert (out / ".suite.pid").read_text() == str(os.getpid())
+    run_suite.release(out)
+    assert not (out / ".suite.pid").exists()
