@@ -160,7 +160,8 @@ def table(rows, found, paper: bool, reference: dict | None = None, recipe: bool 
     for group, f, label in rows:
         if (group, f) not in found:
             short = [f"0 of {RECIPE_SEEDS}"] if recipe else []
-            lines.append("| " + " | ".join([label, "not run", *short] + [""] * (len(head) - 2 - len(short))) + " |")
+            lines.append("| " + " | ".join([label, "not run yet" if recipe else "not run", *short]
+                                          + [""] * (len(head) - 2 - len(short))) + " |")
             continue
         s = summarise(found[(group, f)], se=recipe)
         n = len(s["seeds"])

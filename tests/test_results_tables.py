@@ -101,7 +101,7 @@ def test_a_row_short_of_seeds_is_in_the_table_and_says_so(tmp_path):
                                    recipe=True)
     gcn = next(line for line in md.split("\n") if line.startswith("| GCN"))
     assert "-190.0 +- 4.0 (se over episodes)" in gcn and "| 1 of 3 |" in gcn and "| 30 |" in gcn and "1.50M" in gcn
-    assert "| DQN (flat) | not run | 0 of 3 |" in md
+    assert "| DQN (flat) | not run yet | 0 of 3 |" in md
     assert rows[0]["spread_kind"] == "se over episodes"
 
 
