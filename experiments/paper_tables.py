@@ -265,29 +265,30 @@ def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], re
     import matplotlib.pyplot as plt
     import numpy as np
 
+    curves = {}  # group: [(minutes, scores) per seed]
+    for g, _ in groups:
+        for d in sorted(runs.glob(f"{g}-s*")):
+            m = _RUN.match(d.name)
+            if not m or m["group"] != g or not (d / "time_to_score.json").exists():
+                continue
+            run = json.loads((d / "time_to_score.json").read_text())["runs"].get(d.name)
+            pts = sorted(run["points"], key=lambda q: q["train_seconds"]) if run else []
+            if pts:
+                curves.setdefault(g, []).append((np.array([q["train_seconds"] / 60 for q in pts]),
+                                                 np.array([q["score"] for q in pts])))
     fig, axes = plt.subplots(1, 2, figsize=(15, 5.2))
     for ax in axes:  # the whole range, and the strong methods near the loops
         for i, (g, label) in enumerate(groups):
-            curves = []
-            for d in sorted(runs.glob(f"{g}-s*")):
-                m = _RUN.match(d.name)
-                if not m or m["group"] != g or not (d / "time_to_score.json").exists():
-                    continue
-                run = json.loads((d / "time_to_score.json").read_text())["runs"].get(d.name)
-                pts = sorted(run["points"], key=lambda q: q["train_seconds"]) if run else []
-                if pts:
-                    curves.append((np.array([q["train_seconds"] / 60 for q in pts]),
-                                   np.array([q["score"] for q in pts])))
-            if not curves:
+            if g not in curves:
                 continue
-            colour = f"C{i % 10}"
-            for x, y in curves:
+            colour, seeds = f"C{i % 10}", curves[g]
+            for x, y in seeds:
                 ax.plot(x, y, color=colour, lw=0.6, alpha=0.5)
-            lo, hi = max(x[0] for x, _ in curves), min(x[-1] for x, _ in curves)
+            lo, hi = max(x[0] for x, _ in seeds), min(x[-1] for x, _ in seeds)
             grid = np.linspace(lo, hi, 100) if hi > lo else np.array([lo])
-            ys = np.stack([np.interp(grid, x, y) for x, y in curves])
-            ax.plot(grid, ys.mean(0), color=colour, lw=2, label=f"{label} ({len(curves)} seed{'s' * (len(curves) > 1)})")
-            if len(curves) > 1:
+            ys = np.stack([np.interp(grid, x, y) for x, y in seeds])
+            ax.plot(grid, ys.mean(0), color=colour, lw=2, label=f"{label} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")
+            if len(seeds) > 1:
                 ax.fill_between(grid, ys.min(0), ys.max(0), color=colour, alpha=0.15)
         for th in thresholds:
             ax.axhline(th, color="grey", lw=0.6, ls=":")

@@ -58,22 +58,18 @@ class Job:
 _MZ = ("--preset", "cpu", "--search", "muzero", "--set", "warmup=0.3", "--total-steps", "25088", "--seed", "0")
 
 
-def _baseline(algo, seed):
-    return Job(("--preset", "cpu", "--algo", algo, "--seed", str(seed)))
-
-
 def _cpu(seed, *extra, search=False):
     return Job(("--preset", "cpu", *extra, "--seed", str(seed)), search)
 
 
 SMALL = {
     "acdzero-s0": _cpu(0, search=True),
-    "gcn_ppo-s0": _baseline("gcn_ppo", 0),
-    **{f"ppo_flat-s{s}": _baseline("ppo_flat", s) for s in (0, 1, 2)},
-    **{f"dqn_flat-s{s}": _baseline("dqn_flat", s) for s in (0, 1, 2)},
+    "gcn_ppo-s0": _cpu(0, "--algo", "gcn_ppo"),
+    **{f"ppo_flat-s{s}": _cpu(s, "--algo", "ppo_flat") for s in (0, 1, 2)},
+    **{f"dqn_flat-s{s}": _cpu(s, "--algo", "dqn_flat") for s in (0, 1, 2)},
     **{f"acdzero_muzero{'-' + a if a else ''}-s0": Job(_MZ + (("--ablate", a) if a else ()))
        for a in ("", "no_mcts", "no_distill", "no_dirichlet", "fixed_c1")},
-    **{f"gcn_ppo-s{s}": _baseline("gcn_ppo", s) for s in (1, 2)},
+    **{f"gcn_ppo-s{s}": _cpu(s, "--algo", "gcn_ppo") for s in (1, 2)},
     "acdzero-no_mcts-s0": _cpu(0, "--ablate", "no_mcts"),
     "acdzero-no_distill-s0": _cpu(0, "--ablate", "no_distill", search=True),
     # seed 2 and no_mcts seeds 1, 2: plan results/levers/PLAN_2026-12-18b.md (3 seeds of each)
