@@ -6,12 +6,15 @@ Layout of a run folder::
     metrics.jsonl        one JSON line per update (appended; truncated to the checkpoint on resume;
                          a finished run kept in ``results/`` holds it gzipped, metrics.jsonl.gz:
                          ``archive_run``)
-    checkpoint/state.msgpack, checkpoint/meta.json   full RunnerState (params, optimiser, envs, key)
+    checkpoint/state.msgpack.gz, checkpoint/meta.json   full RunnerState (params, optimiser, envs,
+                         key, DQN's replay buffer), gzipped (``state.msgpack`` from older runs
+                         still loads)
     policy.msgpack, policy.json                      stacked agent parameters + what they are
     learning_curve.png
 
-States are serialised with ``flax.serialization`` (msgpack); PRNG keys are stored as their raw
-key data. Policies and states record the observation they were trained on (``obs_version``:
+States are serialised with ``flax.serialization`` (msgpack), gzipped at level 1 (DQN's replay
+buffer of bool/int8 observations packs 9x: 176 -> 19 MB, in ~2 s); PRNG keys are stored as their
+raw key data. Policies and states record the observation they were trained on (``obs_version``:
 ``obs_graph.OBS_VERSION`` for graph networks, ``obs_flat.OBS_VERSION`` for flat ones; files from
 before the field existed are version 1) and refuse to load under another.
 """
@@ -134,11 +137,37 @@ def _atomic_write(path: Path, data: bytes):
     os.replace(tmp, path)
 
 
-def save_state(run_dir: str | Path, runner, meta: dict):
+# The state's file, and the name older checkpoints used (plain msgpack), which still load.
+STATE_FILE, OLD_STATE_FILE = "state.msgpack.gz", "state.msgpack"
+
+
+def state_file(run_dir: str | Path) -> Path | None:
+    """The run's checkpointed state file (``checkpoint/state.msgpack.gz``, else the older
+    ``checkpoint/state.msgpack``), or None when the run has no checkpoint."""
+    d = Path(run_dir) / "checkpoint"
+    return next((d / n for n in (STATE_FILE, OLD_STATE_FILE) if (d / n).exists()), None)
+
+
+def read_state_dict(run_dir: str | Path) -> dict:
+    """The checkpointed state as the nested dict msgpack stores (either file format)."""
+    path = state_file(run_dir)
+    if path is None:
+        raise CheckpointError(f"no checkpoint in {Path(run_dir) / 'checkpoint'} (expected {STATE_FILE} and meta.json)")
+    data = path.read_bytes()
+    return serialization.msgpack_restore(gzip.decompress(data) if path.name == STATE_FILE else data)
+
+
+def write_state_dict(run_dir: str | Path, raw: dict):
+    """Write a state dict as the run's checkpointed state (gzipped; an older plain file is removed)."""
     d = Path(run_dir) / "checkpoint"
     d.mkdir(parents=True, exist_ok=True)
-    state = jax.device_get(_keys_to_data(runner))
-    _atomic_write(d / "state.msgpack", serialization.to_bytes(state))
+    _atomic_write(d / STATE_FILE, gzip.compress(serialization.msgpack_serialize(raw), compresslevel=1, mtime=0))
+    (d / OLD_STATE_FILE).unlink(missing_ok=True)
+
+
+def save_state(run_dir: str | Path, runner, meta: dict):
+    d = Path(run_dir) / "checkpoint"
+    write_state_dict(run_dir, serialization.to_state_dict(jax.device_get(_keys_to_data(runner))))
     _atomic_write(d / "meta.json", json.dumps({"format": FORMAT, **meta}, indent=1).encode())
 
 
@@ -146,17 +175,17 @@ def load_state(run_dir: str | Path, template, obs: dict | None = None):
     """Restore a RunnerState into the structure of ``template`` (from ``init``); ``obs``
     (:func:`obs_version`) must match the observation the state was trained on."""
     d = Path(run_dir) / "checkpoint"
-    if not (d / "state.msgpack").exists():
-        raise CheckpointError(f"no checkpoint in {d} (expected state.msgpack and meta.json)")
+    if state_file(run_dir) is None or not (d / "meta.json").exists():
+        raise CheckpointError(f"no checkpoint in {d} (expected {STATE_FILE} and meta.json)")
     meta = json.loads((d / "meta.json").read_text())
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{d}: unknown checkpoint format {meta.get('format')!r} (expected {FORMAT})")
     _check_obs(d, meta, obs)
     target = jax.device_get(_keys_to_data(template))
     try:
-        raw = serialization.msgpack_restore((d / "state.msgpack").read_bytes())
+        raw = read_state_dict(run_dir)
         state = serialization.from_state_dict(target, _fill_added_fields(raw, serialization.to_state_dict(target)))
-    except Exception as e:  # structure / shape mismatch
+    except Exception as e:  # structure / shape mismatch, or a damaged file
         raise CheckpointError(f"{d}: checkpoint does not match this configuration ({e})") from e
     _check_shapes(target, state, str(d))
     state = state.replace(key=jax.random.wrap_key_data(np.asarray(state.key)))

@@ -16,19 +16,22 @@ def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
     assert _train(full, "--total-steps", "64") == 0
     for name in ("config.json", "metrics.jsonl", "policy.msgpack", "policy.json", "learning_curve.png",
-                 "checkpoint/state.msgpack"):
+                 "checkpoint/state.msgpack.gz"):
         assert (full / name).exists(), name
     assert _train(part, "--total-steps", "32") == 0
-    # a checkpoint from before a diagnostic StepInfo field and the red-team fields existed still
-    # resumes, exactly
+    # a checkpoint in the older plain-msgpack file, from before a diagnostic StepInfo field and the
+    # red-team fields existed, still resumes, exactly (and is rewritten gzipped)
     from flax import serialization
 
-    path = part / "checkpoint" / "state.msgpack"
-    raw = serialization.msgpack_restore(path.read_bytes())
+    from acdzero_jax import checkpoint as ckpt
+
+    raw = ckpt.read_state_dict(part)
     del raw["timestep"]["extras"]["host_exists"]
     del raw["env_state"]["red"]["team"], raw["env_state"]["red"]["hostname_known"]
-    path.write_bytes(serialization.msgpack_serialize(raw))
+    (part / "checkpoint" / ckpt.STATE_FILE).unlink()
+    (part / "checkpoint" / ckpt.OLD_STATE_FILE).write_bytes(serialization.msgpack_serialize(raw))
     assert _train(part, "--total-steps", "64", "--resume") == 0
+    assert ckpt.state_file(part).name == ckpt.STATE_FILE
     assert (full / "policy.msgpack").read_bytes() == (part / "policy.msgpack").read_bytes()
     rows = [json.loads(l) for l in (part / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in rows] == [1, 2]
@@ -39,15 +42,14 @@ def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
 
 
 def test_a_checkpoint_from_before_pids_resumes(tmp_path):
-    from flax import serialization
+    from acdzero_jax import checkpoint as ckpt
 
     old = tmp_path / "old"
     assert _train(old, "--total-steps", "32") == 0
-    path = old / "checkpoint" / "state.msgpack"
-    raw = serialization.msgpack_restore(path.read_bytes())
+    raw = ckpt.read_state_dict(old)
     for k in ("decoy_pids", "decoy_svc_pid", "sus_pids"):
         del raw["env_state"]["hosts"][k]
-    path.write_bytes(serialization.msgpack_serialize(raw))
+    ckpt.write_state_dict(old, raw)
     assert _train(old, "--total-steps", "64", "--resume") == 0
 
 
