@@ -33,6 +33,25 @@ gamma and reward scale), and the best mean is taken. The same episodes (the same
 keys) are also played by the actor alone; the report gives both scores and their paired
 difference, with the cost. Each agent looks ahead assuming the others follow the actor.
 ``--candidates 0`` leaves only the actor's own sample, so both plays must agree exactly (a check).
+
+Whole episodes of a reference policy improved by perfect rollouts (``--play N --base POLICY``)::
+
+    python -m experiments.oracle_bound --checkpoint results/checkpoints/strong-seed0 --play 8 \
+        --base analyse_alerted_restore --candidates 2 --rollouts 2 --seed 777 \
+        --out results/oracle_bound/play-base-analyse_alerted_restore.json
+
+The classic rollout algorithm, with the true simulator as its model: ``N`` episodes of the
+reference policy ``POLICY`` (``envs.cc4.policies``; the recipe's teacher, say) in which, from
+``--from-step`` on, every idle agent's every decision is made by look-ahead: the base's own sample
+and the actor's ``--candidates`` most likely actions are each tried in ``--rollouts`` paired
+rollouts (common random numbers across candidates and agents), every agent then following
+``POLICY`` **to the episode's end**, scored by the official score's remaining rewards, and the best
+mean is taken (ties keep the base's own). The same episodes are played by ``POLICY`` alone (same
+keys). With exact rollouts this can only gain on the base, so the paired gain says how much a
+one-step search over these candidates could add on top of a policy at the recipe's level, with a
+perfect model: no learned model, no critic at the leaves. ``--candidates 0`` replays the base's
+episodes exactly (a check). Before ``--from-step`` both plays are the base's (a cheaper study of
+the late episode). The look-ahead reads the true state: a bound for reports, never a defender.
 """
 from __future__ import annotations
 
@@ -58,6 +77,10 @@ def parse_args(argv=None):
     p.add_argument("--play", type=int, default=0, metavar="N",
                    help="play N whole episodes deciding every step by look-ahead (instead of --episodes/--starts)")
     p.add_argument("--horizon", type=int, default=15, help="with --play: steps of each look-ahead rollout")
+    p.add_argument("--base", default=None, metavar="POLICY",
+                   help="with --play: a reference policy (envs.cc4.policies) plays the episodes and every rollout, "
+                        "to the episode's end (--horizon unused)")
+    p.add_argument("--from-step", type=int, default=0, help="with --base: the look-ahead decides from this step on")
     p.add_argument("--seed", type=int, default=777)
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
@@ -69,6 +92,15 @@ def parse_args(argv=None):
         p.error("--play must be >= 0 and --horizon >= 1")
     if not set(a.agents) <= set(range(5)):
         p.error("--agents must lie in 0..4")
+    if a.base is not None:
+        from acdzero_jax.envs.cc4.policies import POLICIES
+
+        if not a.play:
+            p.error("--base needs --play N (it improves whole episodes of the base policy)")
+        if a.base not in POLICIES:
+            p.error(f"--base {a.base!r} is not a reference policy; choose one of {sorted(POLICIES)}")
+    if not 0 <= a.from_step < 499 or (a.from_step and a.base is None):
+        p.error("--from-step must lie in [0, 499), and goes with --base")
     a.starts = sorted(set(a.starts))
     if a.starts[0] < 0 or a.starts[-1] >= 497:
         p.error("--starts must lie in [0, 497)")
@@ -110,6 +142,8 @@ def main(argv=None):
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.play and args.base:
+        return play_over_base(args, agents, params, info, argv)
     if args.play:
         return play_by_lookahead(args, agents, params, info, argv)
     env = CC4Env()
@@ -305,6 +339,109 @@ def play_by_lookahead(args, agents, params, info, argv) -> int:
     print(f"look-ahead play: {report['lookahead']['mean']:+.1f} against the actor's {report['actor']['mean']:+.1f} "
           f"on the same {N} episodes: gain {g['mean']:+.1f}" + (f" +- {g['se']:.1f}" if "se" in g else "")
           + f"; {100 * report['changed_frac']:.0f} % of decisions changed")
+    print(f"cost: {env_steps:,} env-steps in {seconds:.0f}s; wrote {args.out}")
+    return 0
+
+
+def play_over_base(args, agents, params, info, argv) -> int:
+    """``--play N --base POLICY``: the reference policy's episodes, every idle agent's decision from
+    ``--from-step`` on chosen by paired rollouts of the policy to the episode's end, against the
+    policy alone on the same episodes (same keys)."""
+    import jax
+    import jax.numpy as jnp
+
+    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.envs.cc4 import constants as C
+    from acdzero_jax.envs.cc4 import obs_graph as G
+    from acdzero_jax.envs.cc4.actions import SLEEP_INDEX
+    from acdzero_jax.envs.cc4.policies import get_policy
+    from acdzero_jax.envs.cc4.rollout import play, policy_from_reference
+    from acdzero_jax.evaluation.stats import mean_ci as summary
+
+    env = CC4Env()
+    base = policy_from_reference(get_policy(args.base))
+    T, N, C_, M, S = env.config.episode_length, args.play, args.candidates, args.rollouts, args.from_step
+    to_flat, sleep = jnp.asarray(G.GRAPH_TO_FLAT), jnp.asarray(SLEEP_INDEX)
+
+    def to_end(state, ts, actions, messages, agent, forced, t, key):
+        """Scored return of step ``t`` with ``agent``'s action ``forced`` (the others' ``actions``),
+        then the base for every agent to the episode's end."""
+        k_first, k_rest = jax.random.split(key)
+        state, ts = env.step(state, actions.at[agent].set(forced), messages, k_first)
+        total = jnp.where(t < C.SCORED_STEPS, ts.reward, 0.0)
+
+        def body(i, carry):
+            state, ts, total, done = carry
+            k_act, k_env = jax.random.split(jax.random.fold_in(k_rest, i))
+            a, m = base(ts.observation, k_act)
+            state, ts = env.step(state, a, m, k_env)
+            total = total + jnp.where(done | (i >= C.SCORED_STEPS), 0.0, ts.reward)
+            return state, ts, total, done | ts.last()
+
+        return jax.lax.fori_loop(t + 1, T, body, (state, ts, total, ts.last()))[2]
+
+    @jax.jit
+    def step(state, ts, key, t):
+        """One real step of one episode: from ``--from-step`` on every idle agent takes its best
+        candidate by rollouts (the keys as ``play`` splits them: the base alone sees the same)."""
+        k_act, k_env, k_look = jax.random.split(key, 3)
+        actions, messages = base(ts.observation, k_act)
+
+        def look_ahead():
+            cands = actions[:, None]  # [5, C + 1]; 0: the base's own sample
+            if C_:
+                d = agents.decide(params, jax.tree.map(lambda x: x[None], ts.observation), jax.random.key(0),
+                                  search=False, train=True)
+                flat = jnp.take_along_axis(to_flat, jnp.argsort(-d.search_policy[0], axis=-1)[:, :C_], axis=1)
+                cands = jnp.concatenate([cands, jnp.where(flat >= 0, flat, sleep[:, None]).astype(jnp.int32)], 1)
+            keys = jax.random.split(k_look, M)  # common random numbers across agents and candidates
+            q = jax.vmap(lambda g, cs: jax.vmap(lambda c: jax.vmap(
+                lambda k: to_end(state, ts, actions, messages, g, c, t, k))(keys))(cs))(jnp.arange(C.N_BLUE), cands)
+            return jnp.take_along_axis(cands, q.mean(-1).argmax(-1)[:, None], axis=1)[:, 0]
+
+        best = jax.lax.cond(t >= S, look_ahead, lambda: actions)  # t is shared by the episodes: no rollouts before S
+        idle = ~ts.observation.busy & (t >= S)
+        chosen = jnp.where(idle, best, actions)
+        state, ts = env.step(state, chosen, messages, k_env)
+        return state, ts, ts.reward, (idle & (chosen != actions)).sum(), idle.sum()
+
+    k_reset, k_run = jax.random.split(jax.random.key(args.seed))
+    resets, runs = jax.random.split(k_reset, N), jax.random.split(k_run, (N, T))
+    t0 = time.time()
+    state, ts = jax.vmap(env.reset)(resets)
+    _, _, base_rewards = jax.jit(jax.vmap(lambda s, t, k: play(env, base, s, t, k)))(state, ts, runs)
+    base_rewards = np.asarray(base_rewards)
+    base_scores = base_rewards[:, :C.SCORED_STEPS].sum(1)
+    vstep = jax.vmap(step, in_axes=(0, 0, 0, None))
+    rewards, changed, decisions, env_steps = np.zeros((N, T), np.float32), 0, 0, 2 * N * T
+    for t in range(T):
+        state, ts, r, ch, dec = vstep(state, ts, runs[:, t], jnp.int32(t))
+        rewards[:, t] = np.asarray(r)
+        changed, decisions = changed + int(ch.sum()), decisions + int(dec.sum())
+        env_steps += N * C.N_BLUE * (C_ + 1) * M * (T - t) if t >= S else 0
+        if (t + 1) % 50 == 0:
+            print(f"step {t + 1}/{T}: look-ahead {rewards[:, :t + 1].sum(1).mean():+.1f} so far, "
+                  f"{args.base} {base_rewards[:, :t + 1].sum(1).mean():+.1f} ({time.time() - t0:.0f}s)", flush=True)
+    seconds = time.time() - t0
+    scores = rewards[:, :C.SCORED_STEPS].sum(1)
+
+    def stat(x):
+        return summary(x) if N > 1 else {"mean": float(np.mean(x))}
+
+    report = {
+        "checkpoint": args.checkpoint, "algo": info.get("algo"), "seed": args.seed, "mode": "play_over_base",
+        "base": args.base, "from_step": S, "episodes": N, "candidates": C_, "rollouts": M,
+        "lookahead": stat(scores), "base_score": stat(base_scores), "gain": stat(scores - base_scores),
+        "changed_frac": changed / max(decisions, 1), "decisions": decisions,
+        "scores": scores.tolist(), "base_scores": base_scores.tolist(),
+        "cost": {"env_steps": int(env_steps), "seconds": seconds, "seconds_per_episode": seconds / N},
+        "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=1))
+    g = report["gain"]
+    print(f"{args.base} improved by rollouts to the end: {report['lookahead']['mean']:+.1f} against its own "
+          f"{report['base_score']['mean']:+.1f} on the same {N} episodes: gain {g['mean']:+.1f}"
+          + (f" +- {g['se']:.1f}" if "se" in g else "") + f"; {100 * report['changed_frac']:.0f} % of decisions changed")
     print(f"cost: {env_steps:,} env-steps in {seconds:.0f}s; wrote {args.out}")
     return 0
 

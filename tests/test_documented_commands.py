@@ -173,6 +173,8 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(argv, "--root", "suite"), "--only", "acdzero-s0") + ["--smoke"]
     elif name == "search_advantage":
         argv = _opt(_opt(_opt(argv, "--episodes", 2), "--starts", 100), "--horizons", 2)
+    elif name == "oracle_bound" and "--base" in argv:  # rollouts to the end: decide the last steps only
+        argv = _opt(_opt(_opt(_opt(argv, "--play", 1), "--candidates", 1), "--rollouts", 1), "--from-step", 494)
     elif name == "oracle_bound" and "--play" in argv:
         argv = _opt(_opt(_opt(_opt(argv, "--play", 1), "--candidates", 1), "--rollouts", 1), "--horizon", 2)
     elif name == "oracle_bound":
