@@ -245,61 +245,54 @@ def main(argv=None):
     return 0
 
 
-def play_by_lookahead(args, agents, params, info, argv) -> int:
-    """``--play``: whole episodes with every idle agent's every decision made by look-ahead,
-    against the actor alone on the same episodes (same keys)."""
+def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps: int, keys: tuple[str, str],
+          labels: tuple[str, str], report: dict) -> int:
+    """Whole episodes in which, from step ``look_from`` on, every idle agent takes the candidate
+    with the best mean ``value(p, state, ts, actions, messages, agent, candidate, t, key)`` over
+    ``--rollouts`` keys shared by every agent and candidate (common random numbers; ties keep the
+    first): its own action under ``own(p, obs, key) -> (actions, messages)``, then the actor's
+    ``--candidates`` most likely actions. The same episodes (the same reset and step keys) are
+    played by ``own`` alone; the report (``report`` plus both scores, their paired difference,
+    the changed decisions and the cost) goes to ``--out``, its two scores under ``keys``."""
     import jax
     import jax.numpy as jnp
 
-    from acdzero_jax.config import from_dict
-    from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4 import constants as C
     from acdzero_jax.envs.cc4 import obs_graph as G
     from acdzero_jax.envs.cc4.actions import SLEEP_INDEX
     from acdzero_jax.envs.cc4.rollout import play
     from acdzero_jax.evaluation.stats import mean_ci as summary
 
-    cfg = from_dict(info["config"]["train"])
-    gamma, scale = cfg.gamma, cfg.reward_scale
-    env = CC4Env()
-    T, N, C_, M, H = env.config.episode_length, args.play, args.candidates, args.rollouts, args.horizon
+    T, N, C_, M = env.config.episode_length, args.play, args.candidates, args.rollouts
     to_flat, sleep = jnp.asarray(G.GRAPH_TO_FLAT), jnp.asarray(SLEEP_INDEX)
-    discount = gamma ** jnp.arange(H, dtype=jnp.float32)
 
-    def actor(p, obs, key):
-        return agents.act(p, obs, key)
-
-    def decide(p, obs):
-        return agents.decide(p, jax.tree.map(lambda x: x[None], obs), jax.random.key(0), search=False, train=True)
-
-    def branch(p, state, ts, actions, messages, agent, forced, key):
-        """Discounted return of one look-ahead: this step with ``agent``'s action ``forced``, then
-        the actor for ``H - 1`` steps, plus the critic's discounted value at the horizon."""
-        k_env, k_rest = jax.random.split(key)
-        scored = jnp.arange(H) < C.SCORED_STEPS - ts.observation.t  # the official score's steps only
-        state, ts = env.step(state, actions.at[agent].set(forced), messages, k_env)
-        state, ts2, rest = play(env, lambda o, k: actor(p, o, k), state, ts, jax.random.split(k_rest, H - 1))
-        rewards = jnp.where(scored, jnp.concatenate([ts.reward[None], rest]), 0.0)
-        value = jnp.where(ts2.last(), 0.0, decide(p, ts2.observation).value[0, agent] / scale)
-        return (rewards * discount).sum() + gamma ** H * value
+    def candidates(p, obs, actions):
+        """int32[5, C + 1]: each agent's own action, then the actor's top C (flat indices)."""
+        if not C_:
+            return actions[:, None]
+        d = agents.decide(p, jax.tree.map(lambda x: x[None], obs), jax.random.key(0), search=False, train=True)
+        flat = jnp.take_along_axis(to_flat, jnp.argsort(-d.search_policy[0], axis=-1)[:, :C_], axis=1)
+        return jnp.concatenate([actions[:, None], jnp.where(flat >= 0, flat, sleep[:, None]).astype(actions.dtype)], 1)
 
     @jax.jit
-    def step(p, state, ts, key):
-        """One real step of one episode: every idle agent takes its best look-ahead candidate."""
-        # split(key, 3)'s first two keys are split(key)'s, which ``play`` uses: the actor's own
-        # episodes see the same action and environment keys (the --candidates 0 test checks it)
+    def step(p, state, ts, key, t):
+        """One real step of one episode: from ``look_from`` on every idle agent takes its best candidate."""
+        # split(key, 3)'s first two keys are split(key)'s, which ``play`` uses: the plays of ``own``
+        # alone see the same action and environment keys (the --candidates 0 tests check it)
         k_act, k_env, k_look = jax.random.split(key, 3)
-        actions, messages = actor(p, ts.observation, k_act)
-        d = decide(p, ts.observation)
-        top = jnp.argsort(-d.search_policy[0], axis=-1)[:, :C_]  # [5, C] (C may be 0)
-        flat = jnp.take_along_axis(to_flat, top, axis=1)
-        flat = jnp.where(flat >= 0, flat, sleep[:, None]).astype(jnp.int32)
-        cands = jnp.concatenate([actions[:, None], flat], axis=1)  # [5, C + 1]; 0: the actor's own sample
-        keys = jax.random.split(k_look, M)  # common random numbers across agents and candidates
-        q = jax.vmap(lambda g, cs: jax.vmap(lambda c: jax.vmap(
-            lambda k: branch(p, state, ts, actions, messages, g, c, k))(keys))(cs))(jnp.arange(C.N_BLUE), cands)
-        best = jnp.take_along_axis(cands, q.mean(-1).argmax(-1)[:, None], axis=1)[:, 0]
-        idle = ~ts.observation.busy
+        actions, messages = own(p, ts.observation, k_act)
+
+        def look_ahead():
+            cands = candidates(p, ts.observation, actions)
+            rollout_keys = jax.random.split(k_look, M)
+            q = jax.vmap(lambda g, cs: jax.vmap(lambda c: jax.vmap(
+                lambda k: value(p, state, ts, actions, messages, g, c, t, k))(rollout_keys))(cs))(
+                jnp.arange(C.N_BLUE), cands)
+            return jnp.take_along_axis(cands, q.mean(-1).argmax(-1)[:, None], axis=1)[:, 0]
+
+        # t is shared by the episodes, so before ``look_from`` no look-ahead runs at all
+        best = jax.lax.cond(t >= look_from, look_ahead, lambda: actions)
+        idle = ~ts.observation.busy & (t >= look_from)
         chosen = jnp.where(idle, best, actions)
         state, ts = env.step(state, chosen, messages, k_env)
         return state, ts, ts.reward, (idle & (chosen != actions)).sum(), idle.sum()
@@ -308,39 +301,79 @@ def play_by_lookahead(args, agents, params, info, argv) -> int:
     resets, runs = jax.random.split(k_reset, N), jax.random.split(k_run, (N, T))
     t0 = time.time()
     state, ts = jax.vmap(env.reset)(resets)
-    _, _, actor_rewards = jax.jit(jax.vmap(lambda s, t, k: play(env, lambda o, kk: actor(params, o, kk), s, t, k)))(
+    _, _, own_rewards = jax.jit(jax.vmap(lambda s, t, k: play(env, lambda o, kk: own(params, o, kk), s, t, k)))(
         state, ts, runs)
-    actor_scores = np.asarray(actor_rewards)[:, :C.SCORED_STEPS].sum(1)
-    vstep = jax.vmap(step, in_axes=(None, 0, 0, 0))
+    own_rewards = np.asarray(own_rewards)
+    vstep = jax.vmap(step, in_axes=(None, 0, 0, 0, None))
     rewards, changed, decisions = np.zeros((N, T), np.float32), 0, 0
     for t in range(T):
-        state, ts, r, ch, dec = vstep(params, state, ts, runs[:, t])
+        state, ts, r, ch, dec = vstep(params, state, ts, runs[:, t], jnp.int32(t))
         rewards[:, t] = np.asarray(r)
         changed, decisions = changed + int(ch.sum()), decisions + int(dec.sum())
         if (t + 1) % 50 == 0:
             print(f"step {t + 1}/{T}: look-ahead {rewards[:, :t + 1].sum(1).mean():+.1f} so far, "
-                  f"actor {np.asarray(actor_rewards)[:, :t + 1].sum(1).mean():+.1f} ({time.time() - t0:.0f}s)", flush=True)
+                  f"{labels[1]} {own_rewards[:, :t + 1].sum(1).mean():+.1f} ({time.time() - t0:.0f}s)", flush=True)
     seconds = time.time() - t0
-    scores = rewards[:, :C.SCORED_STEPS].sum(1)
-    env_steps = N * T * (1 + C.N_BLUE * (C_ + 1) * M * H) + N * T
+    scores, own_scores = rewards[:, :C.SCORED_STEPS].sum(1), own_rewards[:, :C.SCORED_STEPS].sum(1)
+
+    def stat(x):
+        return summary(x) if N > 1 else {"mean": float(np.mean(x))}
+
     report = {
-        "checkpoint": args.checkpoint, "algo": info.get("algo"), "seed": args.seed, "mode": "play",
-        "episodes": N, "candidates": C_, "rollouts": M, "horizon": H, "gamma": gamma,
-        "lookahead": summary(scores) if N > 1 else {"mean": float(scores.mean())},
-        "actor": summary(actor_scores) if N > 1 else {"mean": float(actor_scores.mean())},
-        "gain": summary(scores - actor_scores) if N > 1 else {"mean": float((scores - actor_scores).mean())},
+        **report, "checkpoint": args.checkpoint, "seed": args.seed, "episodes": N, "candidates": C_, "rollouts": M,
+        "lookahead": stat(scores), keys[0]: stat(own_scores), "gain": stat(scores - own_scores),
         "changed_frac": changed / max(decisions, 1), "decisions": decisions,
-        "scores": scores.tolist(), "actor_scores": actor_scores.tolist(),
+        "scores": scores.tolist(), keys[1]: own_scores.tolist(),
         "cost": {"env_steps": int(env_steps), "seconds": seconds, "seconds_per_episode": seconds / N},
         "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1))
     g = report["gain"]
-    print(f"look-ahead play: {report['lookahead']['mean']:+.1f} against the actor's {report['actor']['mean']:+.1f} "
+    print(f"{labels[0]}: {report['lookahead']['mean']:+.1f} against {labels[1]}'s {report[keys[0]]['mean']:+.1f} "
           f"on the same {N} episodes: gain {g['mean']:+.1f}" + (f" +- {g['se']:.1f}" if "se" in g else "")
           + f"; {100 * report['changed_frac']:.0f} % of decisions changed")
     print(f"cost: {env_steps:,} env-steps in {seconds:.0f}s; wrote {args.out}")
     return 0
+
+
+def play_by_lookahead(args, agents, params, info, argv) -> int:
+    """``--play``: whole episodes with every idle agent's every decision made by look-ahead (the
+    actor's rollouts of ``--horizon`` steps and the critic at the horizon), against the actor
+    alone on the same episodes (same keys)."""
+    import jax
+    import jax.numpy as jnp
+
+    from acdzero_jax.config import from_dict
+    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.envs.cc4 import constants as C
+    from acdzero_jax.envs.cc4.rollout import play
+
+    cfg = from_dict(info["config"]["train"])
+    gamma, scale = cfg.gamma, cfg.reward_scale
+    env = CC4Env()
+    T, N, C_, M, H = env.config.episode_length, args.play, args.candidates, args.rollouts, args.horizon
+    discount = gamma ** jnp.arange(H, dtype=jnp.float32)
+
+    def actor(p, obs, key):
+        return agents.act(p, obs, key)
+
+    def branch(p, state, ts, actions, messages, agent, forced, t, key):
+        """Discounted return of one look-ahead: this step with ``agent``'s action ``forced``, then
+        the actor for ``H - 1`` steps, plus the critic's discounted value at the horizon."""
+        del t
+        k_env, k_rest = jax.random.split(key)
+        scored = jnp.arange(H) < C.SCORED_STEPS - ts.observation.t  # the official score's steps only
+        state, ts = env.step(state, actions.at[agent].set(forced), messages, k_env)
+        state, ts2, rest = play(env, lambda o, k: actor(p, o, k), state, ts, jax.random.split(k_rest, H - 1))
+        rewards = jnp.where(scored, jnp.concatenate([ts.reward[None], rest]), 0.0)
+        critic = agents.decide(p, jax.tree.map(lambda x: x[None], ts2.observation), jax.random.key(0),
+                               search=False, train=True).value[0, agent]
+        return (rewards * discount).sum() + gamma ** H * jnp.where(ts2.last(), 0.0, critic / scale)
+
+    env_steps = N * T * (1 + C.N_BLUE * (C_ + 1) * M * H) + N * T
+    return _play(args, agents, params, argv, env, actor, branch, 0, env_steps, ("actor", "actor_scores"),
+                 ("look-ahead play", "the actor"),
+                 {"algo": info.get("algo"), "mode": "play", "horizon": H, "gamma": gamma})
 
 
 def play_over_base(args, agents, params, info, argv) -> int:
@@ -352,20 +385,17 @@ def play_over_base(args, agents, params, info, argv) -> int:
 
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4 import constants as C
-    from acdzero_jax.envs.cc4 import obs_graph as G
-    from acdzero_jax.envs.cc4.actions import SLEEP_INDEX
     from acdzero_jax.envs.cc4.policies import get_policy
-    from acdzero_jax.envs.cc4.rollout import play, policy_from_reference
-    from acdzero_jax.evaluation.stats import mean_ci as summary
+    from acdzero_jax.envs.cc4.rollout import policy_from_reference
 
     env = CC4Env()
     base = policy_from_reference(get_policy(args.base))
     T, N, C_, M, S = env.config.episode_length, args.play, args.candidates, args.rollouts, args.from_step
-    to_flat, sleep = jnp.asarray(G.GRAPH_TO_FLAT), jnp.asarray(SLEEP_INDEX)
 
-    def to_end(state, ts, actions, messages, agent, forced, t, key):
+    def to_end(p, state, ts, actions, messages, agent, forced, t, key):
         """Scored return of step ``t`` with ``agent``'s action ``forced`` (the others' ``actions``),
         then the base for every agent to the episode's end."""
+        del p
         k_first, k_rest = jax.random.split(key)
         state, ts = env.step(state, actions.at[agent].set(forced), messages, k_first)
         total = jnp.where(t < C.SCORED_STEPS, ts.reward, 0.0)
@@ -380,71 +410,10 @@ def play_over_base(args, agents, params, info, argv) -> int:
 
         return jax.lax.fori_loop(t + 1, T, body, (state, ts, total, ts.last()))[2]
 
-    @jax.jit
-    def step(state, ts, key, t):
-        """One real step of one episode: from ``--from-step`` on every idle agent takes its best
-        candidate by rollouts (the keys as ``play`` splits them: the base alone sees the same)."""
-        k_act, k_env, k_look = jax.random.split(key, 3)
-        actions, messages = base(ts.observation, k_act)
-
-        def look_ahead():
-            cands = actions[:, None]  # [5, C + 1]; 0: the base's own sample
-            if C_:
-                d = agents.decide(params, jax.tree.map(lambda x: x[None], ts.observation), jax.random.key(0),
-                                  search=False, train=True)
-                flat = jnp.take_along_axis(to_flat, jnp.argsort(-d.search_policy[0], axis=-1)[:, :C_], axis=1)
-                cands = jnp.concatenate([cands, jnp.where(flat >= 0, flat, sleep[:, None]).astype(jnp.int32)], 1)
-            keys = jax.random.split(k_look, M)  # common random numbers across agents and candidates
-            q = jax.vmap(lambda g, cs: jax.vmap(lambda c: jax.vmap(
-                lambda k: to_end(state, ts, actions, messages, g, c, t, k))(keys))(cs))(jnp.arange(C.N_BLUE), cands)
-            return jnp.take_along_axis(cands, q.mean(-1).argmax(-1)[:, None], axis=1)[:, 0]
-
-        best = jax.lax.cond(t >= S, look_ahead, lambda: actions)  # t is shared by the episodes: no rollouts before S
-        idle = ~ts.observation.busy & (t >= S)
-        chosen = jnp.where(idle, best, actions)
-        state, ts = env.step(state, chosen, messages, k_env)
-        return state, ts, ts.reward, (idle & (chosen != actions)).sum(), idle.sum()
-
-    k_reset, k_run = jax.random.split(jax.random.key(args.seed))
-    resets, runs = jax.random.split(k_reset, N), jax.random.split(k_run, (N, T))
-    t0 = time.time()
-    state, ts = jax.vmap(env.reset)(resets)
-    _, _, base_rewards = jax.jit(jax.vmap(lambda s, t, k: play(env, base, s, t, k)))(state, ts, runs)
-    base_rewards = np.asarray(base_rewards)
-    base_scores = base_rewards[:, :C.SCORED_STEPS].sum(1)
-    vstep = jax.vmap(step, in_axes=(0, 0, 0, None))
-    rewards, changed, decisions, env_steps = np.zeros((N, T), np.float32), 0, 0, 2 * N * T
-    for t in range(T):
-        state, ts, r, ch, dec = vstep(state, ts, runs[:, t], jnp.int32(t))
-        rewards[:, t] = np.asarray(r)
-        changed, decisions = changed + int(ch.sum()), decisions + int(dec.sum())
-        env_steps += N * C.N_BLUE * (C_ + 1) * M * (T - t) if t >= S else 0
-        if (t + 1) % 50 == 0:
-            print(f"step {t + 1}/{T}: look-ahead {rewards[:, :t + 1].sum(1).mean():+.1f} so far, "
-                  f"{args.base} {base_rewards[:, :t + 1].sum(1).mean():+.1f} ({time.time() - t0:.0f}s)", flush=True)
-    seconds = time.time() - t0
-    scores = rewards[:, :C.SCORED_STEPS].sum(1)
-
-    def stat(x):
-        return summary(x) if N > 1 else {"mean": float(np.mean(x))}
-
-    report = {
-        "checkpoint": args.checkpoint, "algo": info.get("algo"), "seed": args.seed, "mode": "play_over_base",
-        "base": args.base, "from_step": S, "episodes": N, "candidates": C_, "rollouts": M,
-        "lookahead": stat(scores), "base_score": stat(base_scores), "gain": stat(scores - base_scores),
-        "changed_frac": changed / max(decisions, 1), "decisions": decisions,
-        "scores": scores.tolist(), "base_scores": base_scores.tolist(),
-        "cost": {"env_steps": int(env_steps), "seconds": seconds, "seconds_per_episode": seconds / N},
-        "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=1))
-    g = report["gain"]
-    print(f"{args.base} improved by rollouts to the end: {report['lookahead']['mean']:+.1f} against its own "
-          f"{report['base_score']['mean']:+.1f} on the same {N} episodes: gain {g['mean']:+.1f}"
-          + (f" +- {g['se']:.1f}" if "se" in g else "") + f"; {100 * report['changed_frac']:.0f} % of decisions changed")
-    print(f"cost: {env_steps:,} env-steps in {seconds:.0f}s; wrote {args.out}")
-    return 0
-
+    env_steps = 2 * N * T + sum(N * C.N_BLUE * (C_ + 1) * M * (T - t) for t in range(S, T))
+    return _play(args, agents, params, argv, env, lambda p, obs, key: base(obs, key), to_end, S, env_steps,
+                 ("base_score", "base_scores"), (f"{args.base} improved by rollouts to the end", args.base),
+                 {"algo": info.get("algo"), "mode": "play_over_base", "base": args.base, "from_step": S})
 
 if __name__ == "__main__":
     sys.exit(main())
