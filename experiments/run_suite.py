@@ -18,7 +18,9 @@ policy evaluated; ACDZero also with the search, ``eval_search.json`` at temperat
 
 Finished steps are skipped, so the command can be re-run after an interruption, and several
 copies can run side by side (the plan's two runs at a time on two cores: start the command
-twice): each takes the first job in order that no other holds (``ROOT/NAME/.suite.pid``). ``--smoke`` checks
+twice): each takes the first job in order that no other holds (``ROOT/NAME/.suite.pid``). To end
+a session's workers cleanly, ``touch ROOT/.suite.stop``: each finishes the job it holds (training,
+selection, evaluation) and takes no other; remove the file to let the next ones run on. ``--smoke`` checks
 the pipeline in a minute: each job's preset becomes ``smoke``, training stops at 32 env-steps and
 each evaluation plays 2 episodes (into ROOT, which must then not be a results folder).
 ``experiments.paper_tables`` turns the results into tables.
@@ -35,6 +37,7 @@ import sys
 from pathlib import Path
 
 EVAL_EPISODES, EVAL_SEED = 100, 12345
+STOP_FILE = ".suite.stop"  # in ROOT: the workers take no new job
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,6 +296,9 @@ def main(argv=None):
     order = [n for n in jobs if not a.only or n in a.only]
     failed, tried = [], set()
     while True:  # the first job in order not finished, not tried here, and not held by another worker
+        if (root / STOP_FILE).exists():
+            print(f"{root / STOP_FILE} exists: no new job taken (remove it to go on)", flush=True)
+            break
         name = next((n for n in order if n not in tried and not finished(root / n, jobs[n], tables)
                      and take(root / n)), None)
         if name is None:

@@ -167,3 +167,12 @@ def test_a_job_held_by_a_living_worker_is_not_taken(tmp_path):
     assert (out / ".suite.pid").read_text() == str(os.getpid())
     run_suite.release(out)
     assert not (out / ".suite.pid").exists()
+
+
+def test_a_stop_file_keeps_workers_from_taking_a_job(tmp_path, capsys):
+    from experiments import run_suite
+
+    (tmp_path / run_suite.STOP_FILE).touch()
+    assert run_suite.main(["--root", str(tmp_path), "--smoke", "--only", "acdzero-s0"]) == 0
+    assert "no new job taken" in capsys.readouterr().out
+    assert not (tmp_path / "acdzero-s0").exists()  # nothing was started
