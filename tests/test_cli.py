@@ -461,21 +461,17 @@ def test_oracle_play_with_no_candidates_replays_the_actors_episodes(tmp_path, tr
 
 
 def test_oracle_play_over_a_base_policy(tmp_path, trained_baseline):
-    """``--play --base``: the reference policy's episodes improved by rollouts to the end. With no
-    candidates beyond the base's own sample the base's episodes replay exactly; with candidates
-    only the decisions from ``--from-step`` on are looked ahead; bad flags are refused."""
+    """``--play --base``: the reference policy's episodes improved by rollouts to the end; only the
+    decisions from ``--from-step`` on are looked ahead (the pairing of the two plays is the actor
+    mode's loop, whose exact replay the test above checks); bad flags are refused."""
     from experiments import oracle_bound
 
     run, out = str(trained_baseline("ppo_flat")), tmp_path / "base.json"
-    common = ["--checkpoint", run, "--play", "2", "--base", "analyse_alerted_restore", "--rollouts", "1",
-              "--from-step", "494", "--out", str(out)]
-    assert oracle_bound.main(common + ["--candidates", "0"]) == 0
+    assert oracle_bound.main(["--checkpoint", run, "--play", "2", "--base", "analyse_alerted_restore",
+                              "--rollouts", "1", "--from-step", "494", "--candidates", "2", "--out", str(out)]) == 0
     rep = json.loads(out.read_text())
-    assert rep["scores"] == rep["base_scores"] and rep["changed_frac"] == 0.0 and rep["gain"]["mean"] == 0.0
     assert rep["mode"] == "play_over_base" and 0 < rep["decisions"] <= 2 * 5 * (499 - 494)
-    assert oracle_bound.main(common + ["--candidates", "2"]) == 0
-    rep = json.loads(out.read_text())
-    assert 0.0 <= rep["changed_frac"] <= 1.0 and len(rep["scores"]) == 2
+    assert 0.0 <= rep["changed_frac"] <= 1.0 and len(rep["scores"]) == len(rep["base_scores"]) == 2
     assert rep["cost"]["env_steps"] == 2 * 2 * 499 + 2 * 5 * 3 * sum(499 - t for t in range(494, 499))
     for bad in (["--base", "sleep"], ["--play", "1", "--base", "nope"], ["--play", "1", "--from-step", "3"]):
         with pytest.raises(SystemExit):
