@@ -25,4 +25,3 @@ def test_no_tracked_file_is_too_large_to_submit():
            if p.is_file() and p.stat().st_size > MAX_FILE_MB * 2**20}
     assert not big, (f"tracked files over {MAX_FILE_MB} MiB (MiB): {big}; a finished run keeps only its policy "
                      "(python -m experiments.archive_run RUN), an in-progress one its latest gzipped checkpoint")
-
