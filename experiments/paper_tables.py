@@ -255,10 +255,11 @@ def claims(found) -> tuple[str, list]:
 
 
 def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], references: dict | None = None,
-                       thresholds=(-250, -200, -150)):
+                       thresholds=(-250, -200, -150)) -> tuple[float, float]:
     """Every method's validation score against training wall-clock (each run's ``time_to_score.json``):
     thin lines each seed, a thick line the mean over seeds where all have a snapshot, shaded their
-    range; ``references`` (label: score on the same validation seed) as dashed lines."""
+    range; ``references`` (label: score on the same validation seed) as dashed lines. The left
+    panel shows every method's mean curve whole; returns its score range (bottom, top)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -277,6 +278,7 @@ def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], re
                 curves.setdefault(g, []).append((np.array([q["train_seconds"] / 60 for q in pts]),
                                                  np.array([q["score"] for q in pts])))
     fig, axes = plt.subplots(1, 2, figsize=(15, 5.2))
+    lowest_mean = 0.0  # a single seed's dip may leave the left panel, no method's mean does
     for ax in axes:  # the whole range, and the strong methods near the loops
         for i, (g, label) in enumerate(groups):
             if g not in curves:
@@ -287,6 +289,7 @@ def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], re
             lo, hi = max(x[0] for x, _ in seeds), min(x[-1] for x, _ in seeds)
             grid = np.linspace(lo, hi, 100) if hi > lo else np.array([lo])
             ys = np.stack([np.interp(grid, x, y) for x, y in seeds])
+            lowest_mean = min(lowest_mean, float(ys.mean(0).min()))
             ax.plot(grid, ys.mean(0), color=colour, lw=2, label=f"{label} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")
             if len(seeds) > 1:
                 ax.fill_between(grid, ys.min(0), ys.max(0), color=colour, alpha=0.15)
@@ -297,7 +300,7 @@ def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], re
         ax.set(xlabel="training wall-clock (minutes; two runs sharing a 2-core CPU)",
                ylabel="validation score (50 episodes, seed 777)")
         ax.grid(alpha=0.3)
-    axes[0].set_ylim(bottom=max(axes[0].get_ylim()[0], -2500))
+    axes[0].set_ylim(bottom=max(axes[0].get_ylim()[0], 1.1 * lowest_mean - 100))
     axes[0].set_title("every method (mean over seeds, range shaded; thin: each seed)")
     axes[1].set_ylim(-350, -100)
     axes[1].set_title("near the reference loops")
@@ -305,7 +308,9 @@ def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], re
     fig.suptitle("Time to score: the actor's validation score against training wall-clock")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    shown = axes[0].get_ylim()
     plt.close(fig)
+    return shown
 
 
 def retyped(cmd: str, saved_train: dict) -> str:

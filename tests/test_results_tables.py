@@ -176,3 +176,18 @@ def test_a_stop_file_keeps_workers_from_taking_a_job(tmp_path, capsys):
     assert run_suite.main(["--root", str(tmp_path), "--smoke", "--only", "acdzero-s0"]) == 0
     assert "no new job taken" in capsys.readouterr().out
     assert not (tmp_path / "acdzero-s0").exists()  # nothing was started
+
+
+def test_the_time_to_score_figure_shows_every_methods_mean_curve(tmp_path):
+    def run(name, scores):
+        (tmp_path / name).mkdir()
+        points = [{"train_seconds": 60.0 * (i + 1), "score": s} for i, s in enumerate(scores)]
+        (tmp_path / name / "time_to_score.json").write_text(json.dumps({"runs": {name: {"points": points}}}))
+
+    run("dqn_flat-s0", [-5000.0, -6000.0])  # far below the others, as DQN flat is at the recipe's budget
+    run("dqn_flat-s1", [-4000.0, -4500.0])
+    run("acdzero-s0", [-300.0, -150.0])
+    bottom, top = paper_tables.plot_time_to_score(tmp_path, tmp_path / "fig.png",
+                                                  [("dqn_flat", "DQN"), ("acdzero", "ACDZero")])
+    assert (tmp_path / "fig.png").stat().st_size > 0
+    assert bottom <= -5250.0 and top >= -150.0  # the lowest mean, (-6000 - 4500) / 2, is inside
