@@ -50,8 +50,8 @@ mean is taken (ties keep the base's own). The same episodes are played by ``POLI
 keys). With exact rollouts this can only gain on the base, so the paired gain says how much a
 one-step search over these candidates could add on top of a policy at the recipe's level, with a
 perfect model: no learned model, no critic at the leaves. ``--candidates 0`` replays the base's
-episodes exactly (the pairing is the actor mode's loop, whose replay is tested). Before ``--from-step`` both plays are the base's (a cheaper study of
-the late episode). The look-ahead reads the true state: a bound for reports, never a defender.
+episodes exactly (the pairing is the actor mode's loop, whose replay is tested). Before
+``--from-step`` both plays are the base's (a cheaper study of the late episode). The look-ahead reads the true state: a bound for reports, never a defender.
 """
 from __future__ import annotations
 

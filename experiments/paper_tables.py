@@ -277,8 +277,13 @@ def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], re
             if pts:
                 curves.setdefault(g, []).append((np.array([q["train_seconds"] / 60 for q in pts]),
                                                  np.array([q["score"] for q in pts])))
+    means = {}  # group: (grid, scores per seed on it), the mean and range drawn on both panels
+    for g, seeds in curves.items():
+        lo, hi = max(x[0] for x, _ in seeds), min(x[-1] for x, _ in seeds)
+        grid = np.linspace(lo, hi, 100) if hi > lo else np.array([lo])
+        means[g] = grid, np.stack([np.interp(grid, x, y) for x, y in seeds])
+    lowest_mean = min([0.0] + [float(ys.mean(0).min()) for _, ys in means.values()])
     fig, axes = plt.subplots(1, 2, figsize=(15, 5.2))
-    lowest_mean = 0.0  # a single seed's dip may leave the left panel, no method's mean does
     for ax in axes:  # the whole range, and the strong methods near the loops
         for i, (g, label) in enumerate(groups):
             if g not in curves:
@@ -286,10 +291,7 @@ def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], re
             colour, seeds = f"C{i % 10}", curves[g]
             for x, y in seeds:
                 ax.plot(x, y, color=colour, lw=0.6, alpha=0.5)
-            lo, hi = max(x[0] for x, _ in seeds), min(x[-1] for x, _ in seeds)
-            grid = np.linspace(lo, hi, 100) if hi > lo else np.array([lo])
-            ys = np.stack([np.interp(grid, x, y) for x, y in seeds])
-            lowest_mean = min(lowest_mean, float(ys.mean(0).min()))
+            grid, ys = means[g]
             ax.plot(grid, ys.mean(0), color=colour, lw=2, label=f"{label} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")
             if len(seeds) > 1:
                 ax.fill_between(grid, ys.min(0), ys.max(0), color=colour, alpha=0.15)
@@ -300,6 +302,7 @@ def plot_time_to_score(runs: Path, path: Path, groups: list[tuple[str, str]], re
         ax.set(xlabel="training wall-clock (minutes; two runs sharing a 2-core CPU)",
                ylabel="validation score (50 episodes, seed 777)")
         ax.grid(alpha=0.3)
+    # a single seed's dip may leave the left panel, no method's mean does
     axes[0].set_ylim(bottom=max(axes[0].get_ylim()[0], 1.1 * lowest_mean - 100))
     axes[0].set_title("every method (mean over seeds, range shaded; thin: each seed)")
     axes[1].set_ylim(-350, -100)
