@@ -30,6 +30,7 @@ import numpy as np
 from flax import serialization
 
 FORMAT = "acdzero-jax/1"
+DIVERGED_FILE = "diverged.json"  # in a run folder: training stopped at a non-finite value (experiments.cc4_train)
 
 
 class CheckpointError(RuntimeError):
@@ -55,6 +56,13 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
     return [json.loads(line) for line in text.splitlines() if line.strip()]
 
 
+def read_diverged(run_dir: str | Path) -> dict | None:
+    """Where the run's training stopped at a non-finite loss, gradient or parameter (``update``,
+    ``what``, ``last_checkpoint``, ``train_seconds`` before that update), or None if it did not."""
+    path = Path(run_dir) / DIVERGED_FILE
+    return json.loads(path.read_text()) if path.exists() else None
+
+
 def _round_floats(value, digits: int):
     if isinstance(value, float) and np.isfinite(value) and value != 0.0:
         return float(f"{value:.{digits}g}")
@@ -67,7 +75,8 @@ def archive_run(run_dir: str | Path, digits: int = 6, keep_state: bool = False, 
     env-steps, wall-clock -- is unchanged at the precision they print), and, unless
     ``keep_state``, the resumable ``checkpoint/`` and the ``snapshots/`` are removed: the policy,
     config, evaluations and curves stay. A run whose checkpoint is short of its planned updates is
-    refused (it could still be resumed) unless ``stopped`` says it was stopped on purpose. Returns
+    refused (it could still be resumed) unless ``stopped`` says it was stopped on purpose or its
+    training diverged (:func:`read_diverged`: resuming would meet the same non-finite value). Returns
     what was done (bytes before and after)."""
     import shutil
 
@@ -75,7 +84,7 @@ def archive_run(run_dir: str | Path, digits: int = 6, keep_state: bool = False, 
     if not (run_dir / "config.json").exists():
         raise CheckpointError(f"{run_dir}: not a run folder (no config.json)")
     meta = run_dir / "checkpoint" / "meta.json"
-    if meta.exists() and not (keep_state or stopped):
+    if meta.exists() and not (keep_state or stopped or read_diverged(run_dir)):
         saved = json.loads((run_dir / "config.json").read_text())
         from acdzero_jax.config import from_dict
 

@@ -17,7 +17,10 @@ starts from its initialisation. ``--snapshot-every N`` also keeps the policy eve
 
 A non-finite loss, gradient norm or parameter stops the run at once with exit status 3 and a
 message naming the update and the offending metric; nothing from that update is saved, so the last
-checkpoint is the last good state (``--resume`` continues from it).
+checkpoint is the last good state (``--resume`` continues from it, after a change of configuration:
+the same one meets the same value). The run folder records it in ``diverged.json`` (the update, the
+metrics, the last checkpoint and the training seconds before it; ``checkpoint.read_diverged``),
+which a later ``--resume`` removes.
 """
 from __future__ import annotations
 
@@ -330,6 +333,8 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
         runner = place(restored, shardings)
         start, episodes_total = int(meta["update"]), int(meta["episodes_total"])
         print(f"resumed {out} at update {start} ({meta['env_steps']} env-steps)")
+        if main_process:
+            (out / ckpt.DIVERGED_FILE).unlink(missing_ok=True)  # it trains on from its last good state
     elif meta_cfg.get("init_from"):
         src = meta_cfg["init_from"]
         try:
@@ -375,8 +380,14 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
                          if k in m and not np.isfinite(np.asarray(m[k])).all())
             if bad or not bool(all_finite(runner.params)):
                 what = f"metric(s) {', '.join(bad)}" if bad else "the parameters"
-                print(f"error: non-finite {what} at update {u + 1}; stopping without saving this update. "
-                      f"The last checkpoint ({out / 'checkpoint'}, update {last_saved}) is the last good state: lower lr or change the configuration, then --resume.",
+                if main_process:
+                    (out / ckpt.DIVERGED_FILE).write_text(json.dumps(
+                        {"update": u + 1, "what": what, "last_checkpoint": last_saved,
+                         "train_seconds": train_seconds - dt}, indent=1))
+                where = (f"The last checkpoint ({out / 'checkpoint'}, update {last_saved}) is the last good state: "
+                         "lower lr or change the configuration, then --resume." if last_saved else
+                         "No checkpoint was written before it: start again with a lower lr or another configuration.")
+                print(f"error: non-finite {what} at update {u + 1}; stopping without saving this update. {where}",
                       file=sys.stderr, flush=True)
                 return 3
             episodes_total += int(m["episodes"])

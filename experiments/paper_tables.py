@@ -39,7 +39,7 @@ import re
 import sys
 from pathlib import Path
 
-from acdzero_jax.checkpoint import metrics_path, read_metrics
+from acdzero_jax.checkpoint import metrics_path, read_diverged, read_metrics
 
 # Reported in the paper (CC4, 100 episodes x 500 steps vs FiniteStateRedAgent); not measured here.
 PAPER = {"dqn_flat": (-606.20, None), "ppo_flat": (-597.28, None), "gcn_ppo": (-193.68, None),
@@ -117,7 +117,8 @@ def summarise(entries, se: bool = False) -> dict:
     return {"score": mean, "spread": spread, "spread_kind": spread_kind, "seeds": [s for s, _, _ in entries],
             "seed_means": means, "episodes": sum(e["episodes"] for _, e, _ in entries), "metrics": metrics,
             "train_env_steps": [q.get("env_steps") for q in policies],
-            "train_minutes": [q["train_seconds"] / 60 if "train_seconds" in q else None for q in policies]}
+            "train_minutes": [q["train_seconds"] / 60 if "train_seconds" in q else None for q in policies],
+            "diverged_minutes": [d["train_seconds"] / 60 if (d := read_diverged(r)) else None for _, _, r in entries]}
 
 
 def collect_reference(folder: Path) -> dict:
@@ -169,7 +170,9 @@ def table(rows, found, paper: bool, reference: dict | None = None, recipe: bool 
         if recipe:
             cells = [label, f"{s['score']:.1f} +- {s['spread']:.1f}" + ("" if n > 1 else " (se over episodes)"),
                      str(n) if n >= RECIPE_SEEDS else f"{n} of {RECIPE_SEEDS}",
-                     " / ".join("?" if m is None else f"{m:.0f}" for m in s["train_minutes"]),
+                     " / ".join(("?" if m is None else f"{m:.0f}")
+                                + ("" if dv is None else f" (training diverged at {dv:.0f})")
+                                for m, dv in zip(s["train_minutes"], s["diverged_minutes"])),
                      " / ".join("?" if x is None else f"{x / 1e6:.2f}M" for x in s["train_env_steps"])]
         else:
             steps = sorted({x for x in s["train_env_steps"] if x})
@@ -413,7 +416,9 @@ def recipe_study(tables: Path, out: Path, reference: dict, reference_dir: Path) 
             "are not trained). Every run trained for the recipe's 3,000,192 env-steps or 60 minutes, whichever came "
             "first (two runs sharing a 2-core CPU; the recipe's own seeds, trained before the plan, ran on to 3M), "
             "and its checkpoint is the snapshot with the best score on 50 episodes of the validation seed 777 "
-            "among those made within the hour (`results/tables/PLAN.md`); 'chosen at' gives each seed's. "
+            "among those made within the hour (`results/tables/PLAN.md`); 'chosen at' gives each seed's. A run whose "
+            "training diverged (a non-finite loss) ends there and is chosen among the snapshots it made; 'chosen at' "
+            "says when it diverged. "
             "Metrics: mean over seeds. Made by `python -m experiments.run_suite` (two workers) then "
             f"`python -m experiments.paper_tables --tables {tables}`.")
     main_md, main_rows = table(RECIPE_MAIN_ROWS, found, paper=True, reference=reference, recipe=True)

@@ -10,7 +10,9 @@ checkpoint is *chosen* on the validation seed 777 (``experiments.time_to_score -
 (the final policy moves to ``ROOT/NAME/final/``), evaluated once with ``experiments.cc4_eval``
 (100 episodes, seed 12345: ``eval.json``; ACDZero also with the search, ``eval_search.json``), and
 the run is archived (``experiments.archive_run --keep-state``: compacted metrics; checkpoint/,
-snapshots/ and final/ stay on disk, outside git). The ACDZero rows are the recipe's own three seeds
+snapshots/ and final/ stay on disk, outside git). A run whose training stops at a non-finite value
+(``cc4_train``'s exit status 3 and ``diverged.json``) ends there: it is selected among the snapshots
+it made and reported with the time it trained, and not resumed (the plan's rule, PLAN.md). The ACDZero rows are the recipe's own three seeds
 (``results/levers/teacher_alerted_floor25-sN``, trained before the plan), re-selected within the
 hour the same way. ``small`` is the 300,032-env-step study of ``results/runs`` (each job's final
 policy evaluated; ACDZero also with the search, ``eval_search.json`` at temperature 0.1, and
@@ -36,7 +38,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from acdzero_jax.checkpoint import DIVERGED_FILE, read_diverged
+
 EVAL_EPISODES, EVAL_SEED = 100, 12345
+DIVERGED_EXIT = 3  # experiments.cc4_train's exit status at a non-finite value (it writes DIVERGED_FILE)
 STOP_FILE = ".suite.stop"  # in ROOT: the workers take no new job
 
 
@@ -249,9 +254,18 @@ def run_job(py, name: str, job: Job, out: Path, tables: bool, smoke: bool) -> li
             cmd += ["--snapshot-every", "1"]
         if (out / "checkpoint").exists():
             cmd.append("--resume")
-        print(f"[train] {name}", flush=True)
-        if run(cmd, log):
-            return [name]
+        diverged = read_diverged(out)
+        if diverged is None:
+            print(f"[train] {name}", flush=True)
+            rc = run(cmd, log)
+            diverged = read_diverged(out) if rc == DIVERGED_EXIT else None
+            if rc and diverged is None:
+                return [name]
+        if diverged is not None:  # the tables' rule (PLAN.md): its training ends there
+            if not tables:
+                return [f"{name} (training diverged: {out / DIVERGED_FILE})"]
+            print(f"  {name}: training diverged at update {diverged['update']} ({diverged['train_seconds'] / 60:.1f} "
+                  f"min of training; {out / DIVERGED_FILE}): the run ends there", flush=True)
     if tables and selected(out) is None:
         print(f"[select] {name}", flush=True)
         if select(py, out, job, log, smoke):

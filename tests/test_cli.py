@@ -41,6 +41,17 @@ def test_smoke_train_writes_a_run_and_resume_is_exact(tmp_path):
     assert _train(full) == 2
 
 
+def test_a_run_that_meets_a_non_finite_value_stops_and_records_where(tmp_path, capsys):
+    from acdzero_jax import checkpoint as ckpt
+
+    out = tmp_path / "nan"
+    assert _train(out, "--total-steps", "64", "--set", "lr=1e30") == 3
+    d = ckpt.read_diverged(out)
+    assert d["update"] >= 1 and d["last_checkpoint"] < d["update"] and d["train_seconds"] >= 0
+    assert f"non-finite {d['what']} at update {d['update']}" in capsys.readouterr().err
+    assert not (out / "policy.msgpack").exists()  # nothing from the bad update is saved
+
+
 def test_a_checkpoint_from_before_pids_resumes(tmp_path):
     from acdzero_jax import checkpoint as ckpt
 

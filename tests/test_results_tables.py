@@ -105,6 +105,49 @@ def test_a_row_short_of_seeds_is_in_the_table_and_says_so(tmp_path):
     assert rows[0]["spread_kind"] == "se over episodes"
 
 
+def test_a_run_whose_training_diverged_says_when_in_its_row(tmp_path):
+    from acdzero_jax.checkpoint import DIVERGED_FILE
+
+    metrics = {k: 0.5 for k, _, _ in paper_tables.METRICS}
+    for seed, diverged in ((0, None), (1, 840.0)):
+        run = tmp_path / f"acdzero_muzero-fixed_c1-s{seed}"
+        run.mkdir()
+        (run / "eval.json").write_text(json.dumps({"score_mean": -150.0 - seed, "score_se": 4.0, "score_std": 40.0,
+                                                   "episodes": 100, "metrics": metrics}))
+        (run / "policy.json").write_text(json.dumps({"env_steps": 100_000, "train_seconds": 600.0}))
+        if diverged:
+            (run / DIVERGED_FILE).write_text(json.dumps({"update": 126, "what": "metric(s) loss",
+                                                         "last_checkpoint": 120, "train_seconds": diverged}))
+    md, _ = paper_tables.table(paper_tables.RECIPE_ABLATION_ROWS, paper_tables.collect(tmp_path), paper=False,
+                               recipe=True)
+    row = next(line for line in md.split("\n") if line.startswith("| w/o dynamic c1"))
+    assert "| 10 / 10 (training diverged at 14) |" in row and "| 2 of 3 |" in row
+
+
+def test_the_suite_ends_a_diverged_run_where_it_diverged(tmp_path, capsys):
+    """A run whose training stopped at a non-finite value is not trained again: the suite selects
+    it among the snapshots it made, evaluates it and archives it (the plan's rule)."""
+    from acdzero_jax import checkpoint as ckpt
+    from experiments import cc4_train, run_suite
+
+    out = tmp_path / "ppo_flat-s0"
+    assert cc4_train.main(["--preset", "smoke", "--total-steps", "32", "--algo", "ppo_flat", "--set",
+                           "aux.red_probe_coef=0", "--seed", "0", "--snapshot-every", "1", "--out", str(out),
+                           "--no-progress"]) == 0
+    (out / ckpt.DIVERGED_FILE).write_text(json.dumps({"update": 2, "what": "metric(s) loss", "last_checkpoint": 1,
+                                                      "train_seconds": 6.0}))
+    (out / "checkpoint" / "meta.json").write_text(json.dumps(
+        {**json.loads((out / "checkpoint" / "meta.json").read_text()), "update": 0}))  # short of its updates
+    assert run_suite.main(["--root", str(tmp_path), "--smoke", "--only", "ppo_flat-s0"]) == 0
+    said = capsys.readouterr().out
+    assert "[train]" not in said and "training diverged at update 2 (0.1 min of training" in said
+    assert "cc4_train" not in (out / "suite.log").read_text()  # not resumed
+    assert json.loads((out / "policy.json").read_text())["update"] == 1 and (out / "eval.json").exists()
+    assert run_suite.finished(out, run_suite.TABLES["ppo_flat-s0"], tables=True)
+    ckpt.archive_run(out)  # ended by its divergence, so no longer resumable: archived without keep_state
+    assert not (out / "checkpoint").exists()
+
+
 def test_the_suite_runs_the_plans_jobs_in_the_plans_order():
     from experiments import run_suite
 
