@@ -363,6 +363,7 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     last_saved = start
     compile_s = None
     done = start  # updates done so far
+    diverged = False  # a non-finite value stopped the run
     if args.max_minutes is not None and train_seconds >= 60 * args.max_minutes:
         print(f"the run has had its {args.max_minutes:g} minutes of training (--max-minutes); nothing to train",
               flush=True)
@@ -389,7 +390,8 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
                          "No checkpoint was written before it: start again with a lower lr or another configuration.")
                 print(f"error: non-finite {what} at update {u + 1}; stopping without saving this update. {where}",
                       file=sys.stderr, flush=True)
-                return 3
+                diverged = True
+                break
             episodes_total += int(m["episodes"])
             row = {"update": u + 1, "env_steps": int(runner.env_steps), "episodes": int(m["episodes"]),
                    "episodes_total": episodes_total,
@@ -419,6 +421,10 @@ def train_run(cfg, meta_cfg, out: Path, args) -> int:
     finally:
         if log is not None:
             log.close()
+    if diverged:  # the curve up to the last good update; no policy (the last good one is in snapshots/)
+        if main_process:
+            plot_learning_curve(out)
+        return 3
     from acdzero_jax.config import to_dict
 
     params = gather(runner.params)
@@ -453,8 +459,9 @@ def plot_learning_curve(out: Path):
     import matplotlib.pyplot as plt
     import numpy as np
 
-    path = out / "metrics.jsonl"
-    rows = [json.loads(l) for l in path.read_text().splitlines() if l.strip()] if path.exists() else []
+    from acdzero_jax.checkpoint import read_metrics
+
+    rows = read_metrics(out)  # metrics.jsonl, or an archived run's metrics.jsonl.gz
     if not rows:
         return None
     steps = np.array([r["env_steps"] for r in rows])

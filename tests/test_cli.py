@@ -50,6 +50,7 @@ def test_a_run_that_meets_a_non_finite_value_stops_and_records_where(tmp_path, c
     assert d["update"] >= 1 and d["last_checkpoint"] < d["update"] and d["train_seconds"] >= 0
     assert f"non-finite {d['what']} at update {d['update']}" in capsys.readouterr().err
     assert not (out / "policy.msgpack").exists()  # nothing from the bad update is saved
+    assert (out / "learning_curve.png").exists() or d["update"] == 1  # the curve up to the last good update
 
 
 def test_a_checkpoint_from_before_pids_resumes(tmp_path):
