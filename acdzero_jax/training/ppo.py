@@ -408,9 +408,19 @@ def make_batch(cfg: TrainConfig, traj: Transition, last_value, distill_scale, te
 # 3. The loss (per agent; ``w`` weights decision points)
 # ---------------------------------------------------------------------------------------------
 def ppo_clip_loss(logp, logp_old, adv, w, eps):
-    """Clipped surrogate, averaged over decisions: -E[min(r A, clip(r, 1-eps, 1+eps) A)]."""
-    ratio = jnp.exp(logp - logp_old)
-    pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - eps, 1 + eps) * adv)
+    """Clipped surrogate, averaged over decisions: -E[min(r A, clip(r, 1-eps, 1+eps) A)].
+
+    Where ``A >= 0`` the ratio's exponent is capped at 1 (r <= e): above ``1 + eps`` the clip holds
+    the term at ``(1 + eps) A`` with zero gradient anyway, so value and gradient are bit for bit
+    those of the plain form wherever it is finite, but a ratio that would overflow (a searched
+    action the actor held at e^-2000 and has since raised) no longer turns the gradient into
+    ``0 * inf = NaN`` (tests/agent/test_train.py)."""
+    d = logp - logp_old
+    up = adv >= 0
+    surrogate = lambda r: jnp.minimum(r * adv, jnp.clip(r, 1 - eps, 1 + eps) * adv)  # noqa: E731
+    r_up = jnp.exp(jnp.minimum(jnp.where(up, d, 0.0), 1.0))
+    r_down = jnp.exp(jnp.where(up, 0.0, d))  # the A < 0 terms: an overflow here is the objective's own
+    pg = -jnp.where(up, surrogate(r_up), surrogate(r_down))
     return (pg * w).sum() / jnp.maximum(w.sum(), 1.0)
 
 

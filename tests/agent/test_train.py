@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from acdzero_jax.config import TRAIN_PRESETS, AuxConfig, CapacityConfig, PPOConfig
 from acdzero_jax.agent.networks import NETWORK_PRESETS
@@ -72,6 +73,34 @@ class TestLossPieces(chex.TestCase):
         logq = jnp.log(jnp.array([[0.25, 0.25, 0.5]]))
         np.testing.assert_allclose(float(kl(pi, logq, w)), np.log(2.0), rtol=1e-6)
         np.testing.assert_allclose(float(kl(pi, jnp.log(jnp.array([[0.5, 0.5, 1e-9]])), w)), 0.0, atol=1e-6)
+
+
+def _plain_clip_loss(logp, logp_old, adv, w, eps):
+    """The textbook form, the reference :func:`ppo_clip_loss` must equal wherever it is finite."""
+    ratio = jnp.exp(logp - logp_old)
+    pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - eps, 1 + eps) * adv)
+    return (pg * w).sum() / jnp.maximum(w.sum(), 1.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([0.01, 0.3, 3.0]))
+def test_the_clipped_surrogate_is_the_plain_one_bit_for_bit_and_survives_an_overflowing_ratio(seed, scale):
+    k1, k2, k3, k4 = jax.random.split(jax.random.key(seed), 4)
+    logp_old = (-5.0 * jax.random.uniform(k1, (64,))).at[:3].set(0.0)
+    edges = jnp.log(jnp.array([1.2, 0.8, 1.0], jnp.float32))  # ties at the clip's edges and at r = 1
+    logp = (logp_old + scale * jax.random.normal(k2, (64,))).at[:3].set(logp_old[:3] + edges)
+    adv = jax.random.normal(k3, (64,)).at[3].set(0.0)
+    w = (jax.random.uniform(k4, (64,)) > 0.2).astype(jnp.float32)
+    grad = jax.jit(jax.value_and_grad(ppo_clip_loss, argnums=(0, 1)), static_argnums=4)
+    plain = jax.jit(jax.value_and_grad(_plain_clip_loss, argnums=(0, 1)), static_argnums=4)
+    for x, y in zip(jax.tree.leaves(grad(logp, logp_old, adv, w, 0.2)), jax.tree.leaves(plain(logp, logp_old, adv, w, 0.2))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # the sample that stopped acdzero_muzero-fixed_c1-s1: log-ratio 329, positive advantage
+    value, g = jax.value_and_grad(ppo_clip_loss)(jnp.array([-1695.7]), jnp.array([-2024.8]), jnp.array([0.85]),
+                                                 jnp.ones(1), 0.2)
+    assert float(value) == pytest.approx(-1.2 * 0.85) and float(g[0]) == 0.0
+    assert not np.isfinite(float(jax.grad(_plain_clip_loss)(jnp.array([-1695.7]), jnp.array([-2024.8]),
+                                                          jnp.array([0.85]), jnp.ones(1), 0.2)[0]))
 
 
 # the CLI's smoke preset exactly, so tests/test_cli.py's smoke runs reuse these compilations (persistent cache)
