@@ -416,11 +416,9 @@ def ppo_clip_loss(logp, logp_old, adv, w, eps):
     action the actor held at e^-2000 and has since raised) no longer turns the gradient into
     ``0 * inf = NaN`` (tests/agent/test_train.py)."""
     d = logp - logp_old
-    up = adv >= 0
-    surrogate = lambda r: jnp.minimum(r * adv, jnp.clip(r, 1 - eps, 1 + eps) * adv)  # noqa: E731
-    r_up = jnp.exp(jnp.minimum(jnp.where(up, d, 0.0), 1.0))
-    r_down = jnp.exp(jnp.where(up, 0.0, d))  # the A < 0 terms: an overflow here is the objective's own
-    pg = -jnp.where(up, surrogate(r_up), surrogate(r_down))
+    # where A < 0 the exponent stays whole: an overflow there is the objective's own
+    ratio = jnp.exp(jnp.where(adv >= 0, jnp.minimum(d, 1.0), d))
+    pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - eps, 1 + eps) * adv)
     return (pg * w).sum() / jnp.maximum(w.sum(), 1.0)
 
 
