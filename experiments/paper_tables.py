@@ -209,7 +209,30 @@ def difference(found, a, b, paired: bool = False) -> dict | None:
     else:
         diff, se, n = ma - mb, math.sqrt(var(list(xa.values())) / len(xa) + var(list(xb.values())) / len(xb)), \
             (len(xa), len(xb))
-    return {"a": ma, "b": mb, "diff": diff, "se": se, "z": diff / se if se > 0 else float("nan"), "seeds": n}
+    return {"a": ma, "b": mb, "diff": diff, "se": se, "z": diff / se if se > 0 else float("nan"), "seeds": n,
+            **over_episodes(found[a], found[b])}
+
+
+def over_episodes(runs_a, runs_b) -> dict:
+    """Row a minus row b paired over the evaluation's episodes: each episode's score averaged over
+    a row's seeds, the two rows' averages differenced episode by episode, +- the standard error over
+    episodes. Every run of both rows must have scored the same episodes (one eval seed, as many
+    episodes); otherwise (or with fewer than 2 episodes) empty. It counts the episodes' noise, which
+    the SE over seeds does not (every run meets the same episodes), but not the training's; the
+    plan's test stays the one over seeds."""
+    evals = [e for _, e, _ in list(runs_a) + list(runs_b)]
+    if any("scores" not in e for e in evals) or len({(e.get("seed"), len(e["scores"])) for e in evals}) != 1:
+        return {}
+    n = len(evals[0]["scores"])
+    if n < 2:
+        return {}
+
+    def mean_per_episode(runs):
+        return [sum(e["scores"][i] for _, e, _ in runs) / len(runs) for i in range(n)]
+
+    d = [x - y for x, y in zip(mean_per_episode(runs_a), mean_per_episode(runs_b))]
+    m = sum(d) / n
+    return {"episode_diff": m, "episode_se": math.sqrt(sum((x - m) ** 2 for x in d) / (n - 1) / n), "episodes": n}
 
 
 # (claim, row a, row b, paired, what holds: "greater" a > b by 2 SE, "equal" |a - b| < 2 SE, "not_below" a >= b - 2 SE)
@@ -230,13 +253,14 @@ CLAIMS = [
 
 def claims(found) -> tuple[str, list]:
     """The paper's orderings, each tested with its standard error (a claim holds at 2 SE)."""
-    lines = ["| the paper's claim | A | B | A - B | SE | A - B in SE | seeds (A, B) | holds here |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| the paper's claim | A | B | A - B | SE | A - B in SE | seeds (A, B) | holds here "
+             "| A - B paired over episodes +- SE (not the test) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     out = []
     for name, a, b, paired, kind in CLAIMS:
         d = difference(found, a, b, paired)
         if d is None:
-            lines.append(f"| {name} | | | | | | | not measured (a row is not run) |")
+            lines.append(f"| {name} | | | | | | | not measured (a row is not run) | |")
             out.append({"claim": name, "holds": None})
             continue
         z = d["z"]
@@ -251,8 +275,9 @@ def claims(found) -> tuple[str, list]:
         rel = f" (GCN's loss / ACDZero's - 1: {d['b'] / d['a'] - 1:+.0%}; the paper: +29%)" \
             if name.startswith("ACDZero (actor) > GCN") and d["a"] < 0 else ""
         se_cells = f"{d['se']:.1f} | {z:+.1f}" if z == z else "- | -"
+        episodes = f"{d['episode_diff']:+.1f} +- {d['episode_se']:.1f} ({d['episodes']} ep.)" if d.get("episodes") else "-"
         lines.append(f"| {name}{rel} | {d['a']:.1f} | {d['b']:.1f} | {d['diff']:+.1f} | {se_cells} | "
-                     f"{d['seeds'][0]}, {d['seeds'][1]}{' (paired)' if paired else ''} | {holds} |")
+                     f"{d['seeds'][0]}, {d['seeds'][1]}{' (paired)' if paired else ''} | {holds} | {episodes} |")
         out.append({"claim": name, **d, "paired": paired, "holds": holds})
     return "\n".join(lines), out
 
@@ -430,7 +455,10 @@ def recipe_study(tables: Path, out: Path, reference: dict, reference_dir: Path) 
     (out / "claims.md").write_text(
         "# The paper's claims at the recipe's budget\n\nA - B: the difference of the rows' means over seeds, SE "
         "sqrt(var_A / n_A + var_B / n_B) over the seeds' means (paired: over the seeds' differences); a claim holds "
-        "at 2 SE. Made by `python -m experiments.paper_tables`.\n\n" + claims_md + "\n")
+        "at 2 SE. The last column, not the plan's test, pairs the rows over the evaluation's episodes (each "
+        "episode's score averaged over a row's seeds): every run meets the same episodes of the eval seed, so the "
+        "SE over seeds leaves out the episodes' noise, which this one counts (and the training's spread it leaves "
+        "out). Made by `python -m experiments.paper_tables`.\n\n" + claims_md + "\n")
     labels = {}  # one curve per job, under its first row's label
     for g, f, label in RECIPE_MAIN_ROWS + RECIPE_ABLATION_ROWS:
         labels.setdefault(g, label)

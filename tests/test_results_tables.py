@@ -234,3 +234,21 @@ def test_the_time_to_score_figure_shows_every_methods_mean_curve(tmp_path):
                                                   [("dqn_flat", "DQN"), ("acdzero", "ACDZero")])
     assert (tmp_path / "fig.png").stat().st_size > 0
     assert bottom <= -5250.0 and top >= -150.0  # the lowest mean, (-6000 - 4500) / 2, is inside
+
+
+def test_a_claim_is_also_paired_over_the_evaluations_episodes():
+    a, b = ("acdzero", "eval.json"), ("gcn_ppo", "eval.json")
+
+    def run(seed, scores, eval_seed=12345):
+        return (seed, {"score_mean": sum(scores) / len(scores), "scores": scores, "seed": eval_seed}, None)
+
+    found = {a: [run(0, [-100.0, -200.0, -150.0]), run(1, [-110.0, -190.0, -160.0])],
+             b: [run(0, [-120.0, -210.0, -150.0]), run(1, [-120.0, -200.0, -170.0])]}
+    d = paper_tables.difference(found, a, b)
+    # per-episode means a: -105, -195, -155; b: -120, -205, -160 -> differences 15, 10, 5
+    assert d["episode_diff"] == pytest.approx(10.0) and d["episodes"] == 3
+    assert d["episode_se"] == pytest.approx((25.0 / 3) ** 0.5)
+    assert "| +10.0 +- 2.9 (3 ep.) |" in paper_tables.claims(found)[0]
+    found[b][1] = run(1, [-120.0, -200.0, -170.0], eval_seed=777)  # not the same episodes: no pairing
+    assert "episodes" not in paper_tables.difference(found, a, b)
+    assert paper_tables.claims(found)[0].splitlines()[2].endswith("| - |")
