@@ -188,6 +188,12 @@ def table(rows, found, paper: bool, reference: dict | None = None, recipe: bool 
 LEVER_EVAL = "eval_val777.json"
 
 
+def var(xs) -> float:
+    """The sample variance of ``xs`` (nan for fewer than 2)."""
+    m = sum(xs) / len(xs)
+    return sum((x - m) ** 2 for x in xs) / (len(xs) - 1) if len(xs) > 1 else float("nan")
+
+
 def difference(found, a, b, paired: bool = False) -> dict | None:
     """Row ``a`` minus row ``b`` (each ``(group, eval_file)``): the difference of the means over
     seeds, with its standard error (``paired``: over the seeds' differences, the rows sharing
@@ -196,11 +202,6 @@ def difference(found, a, b, paired: bool = False) -> dict | None:
         return None
     xa = {s: e["score_mean"] for s, e, _ in found[a]}
     xb = {s: e["score_mean"] for s, e, _ in found[b]}
-
-    def var(xs):
-        m = sum(xs) / len(xs)
-        return sum((x - m) ** 2 for x in xs) / (len(xs) - 1) if len(xs) > 1 else float("nan")
-
     ma, mb = sum(xa.values()) / len(xa), sum(xb.values()) / len(xb)
     if paired:
         common = sorted(set(xa) & set(xb))
@@ -231,8 +232,7 @@ def over_episodes(runs_a, runs_b) -> dict:
         return [sum(e["scores"][i] for _, e, _ in runs) / len(runs) for i in range(n)]
 
     d = [x - y for x, y in zip(mean_per_episode(runs_a), mean_per_episode(runs_b))]
-    m = sum(d) / n
-    return {"episode_diff": m, "episode_se": math.sqrt(sum((x - m) ** 2 for x in d) / (n - 1) / n), "episodes": n}
+    return {"episode_diff": sum(d) / n, "episode_se": math.sqrt(var(d) / n), "episodes": n}
 
 
 # (claim, row a, row b, paired, what holds: "greater" a > b by 2 SE, "equal" |a - b| < 2 SE, "not_below" a >= b - 2 SE)
