@@ -43,11 +43,11 @@ bench: $(STAMP)
 	$(PY) -m experiments.bench_env --batches 1 2048 --out results/bench_env_quick.json
 	$(PY) -m experiments.bench_agent --quick --out results/bench_agent_quick.json
 
-# the simulator's speed relative to a fixed reference workload, measured in one process, against the
-# committed ratio (results/bench_guard.json); fails if more than 15 % slower. Re-baseline after an
-# intended change: `$(PY) -m experiments.bench_guard --update`.
-# Pinned to one core where taskset exists (GUARD_PIN= to run unpinned).
-GUARD_PIN ?= $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
+# the working tree's simulator against the baseline revision named in results/bench_guard.json, timed
+# in alternating processes on this machine; fails if more than 15 % slower (the paired ratio's CI below 1).
+# After an intended speed change, commit, then `$(PY) -m experiments.bench_guard --update`.
+# Unpinned, on every core, as users run the simulator; GUARD_PIN="taskset -c 1" pins both sides to one core.
+GUARD_PIN ?=
 bench-guard: $(STAMP)
 	$(GUARD_PIN) $(PY) -m experiments.bench_guard --out results/bench_guard_last.json
 

@@ -1,56 +1,99 @@
-"""Regression guard for the simulator's speed that survives a noisy, shared machine.
+"""Regression guard for the simulator's speed: two versions of the code, interleaved on one machine.
 
-    python -m experiments.bench_guard                      # measure, compare with results/bench_guard.json
-    python -m experiments.bench_guard --update             # measure and make this the committed baseline
-    python -m experiments.bench_guard --batch 8 --steps 4 --rounds 2 --baseline FILE --out FILE   # in miniature
+    python -m experiments.bench_guard                                  # the working tree against the committed baseline revision
+    python -m experiments.bench_guard --against REV                    # the working tree against revision REV
+    python -m experiments.bench_guard --candidate REV2 --against REV   # two revisions
+    python -m experiments.bench_guard --update                         # make HEAD the committed baseline (measures nothing)
+    python -m experiments.bench_guard --against HEAD --batch 8 --steps 4 --rounds 2 --out FILE   # in miniature
 
-Absolute env-steps/s move by +-10 % between runs and more between days on this VM (BENCHMARKS.md),
-so a timed threshold would either flake or miss regressions. Instead one process times, in
-alternation, the simulator (the ``bench_env`` rollout: ``VecCC4`` with auto-reset and random
-masked blue actions, no observations) and a fixed pure-JAX reference workload defined here
-(threefry draws, gathers, scatters, selects and small reductions on arrays of the simulator's
-shapes; it never changes with the simulator's code), and reports the median over rounds of the
-paired ratio ``simulator env-steps/s / reference steps/s``. Whatever slows the machine slows both.
+Absolute env-steps/s move by +-10 % between runs and by far more between machines, and a ratio to
+some fixed workload does not cancel the machine either (a reference workload sped up 70 % from one
+"AMD EPYC" to another while the simulator sped up 22 %). So the guard compares code with code: each
+round times the candidate (by default the working tree, uncommitted changes included) and the
+baseline revision (``--against``; by default the one named in ``results/bench_guard.json``), each
+in a fresh process of its own that imports the package from its own checkout (``git archive`` of
+the revision into a cache folder outside the work tree), one after the other on the same machine,
+pinned the same way (the processes inherit the guard's CPU affinity; ``make bench-guard`` runs
+unpinned on every core, ``GUARD_PIN="taskset -c 1"`` pins both sides to one). The order alternates
+between rounds. The workload is the ``bench_env`` rollout: ``VecCC4`` with auto-reset and random
+masked blue actions, ``--steps`` per call at ``--batch`` environments, timed in wall-clock time
+after a compile-and-warm-up call (the rate users see; the CPU-time ratio is reported beside it); a
+process's rate is the median of its ``--calls`` timed calls. Unpinned is the default because it is
+what users run: the 2026-12-20 regression (``f7c34eb`` against ``55d294f``) is 0.81x on two cores
+but only ~0.89x pinned to one, inside the tolerance.
 
-The ratio is compared with the committed one (``--baseline``, default
-``results/bench_guard.json``): the exit status is 1 if it is more than ``--tolerance`` (15 %)
-below it, 0 otherwise (also when there is no baseline yet; ``--update`` writes one). The JSON
-written to ``--out`` holds both figures, the ratio, the baseline's and the verdict. Timings use the
-process's CPU time (``time.process_time``), which a busy neighbour on another core disturbs less
-than wall-clock time; pin the process to one core (``taskset -c 1``) on a shared machine.
+Each round gives one paired ratio, candidate rate / baseline rate. The guard reports their median
+and a distribution-free confidence interval for it (order statistics of the sorted ratios, at the
+smallest coverage >= ``--level``; it is [min, max] up to 8 rounds). Verdict (exit status 1): the
+candidate is slower by more than ``--tolerance`` (median ratio below 0.85) *and* the interval's
+upper end is below 1 (it is slower at all); otherwise 0. The JSON written to ``--out`` holds both
+rates, the ratio, its interval, both commits, every round and the machine.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
 import sys
 import time
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEFAULT_BASELINE = "results/bench_guard.json"
+CHECKOUTS = os.path.join(os.path.expanduser("~"), ".cache", "acdzero_jax", "bench_guard")
+WORKTREE = "worktree"  # the candidate's default: the working tree as it is
 
 
-def judge(ratio: float, committed: float | None, tolerance: float) -> tuple[bool, str]:
-    """(passed, message): ``ratio`` may be at most ``tolerance`` (a fraction) below ``committed``."""
-    if committed is None:
-        return True, "no committed ratio to compare with (run with --update to write one)"
-    floor = committed * (1.0 - tolerance)
-    change = ratio / committed - 1.0
-    if ratio < floor:
-        return False, f"REGRESSION: ratio {ratio:.4f} is {-change:.1%} below the committed {committed:.4f} (floor {floor:.4f})"
-    return True, f"ok: ratio {ratio:.4f} vs committed {committed:.4f} ({change:+.1%}; floor {floor:.4f})"
+def median_ci(values: list[float], level: float = 0.95) -> tuple[float, float, float]:
+    """(low, high, coverage): the order-statistic interval ``[x_(k), x_(n+1-k)]`` for the median
+    with the largest ``k`` whose exact coverage under the binomial(n, 1/2) is still >= ``level``
+    (``k = 1``, [min, max], when no other reaches it; its coverage may then be below ``level``)."""
+    x = sorted(values)
+    n = len(x)
+    if n == 0:
+        raise ValueError("median_ci needs at least one value")
+    cdf = [sum(math.comb(n, j) for j in range(i + 1)) / 2.0 ** n for i in range(n)]  # P(B <= i)
+
+    def coverage(k):  # of [x_(k), x_(n+1-k)]
+        return 1.0 - 2.0 * cdf[k - 1]
+
+    k = 1
+    while k + 1 <= (n + 1) // 2 and coverage(k + 1) >= level:
+        k += 1
+    return x[k - 1], x[n - k], coverage(k)
 
 
-def _simulator(batch: int, steps: int):
+def judge(ratios: list[float], tolerance: float = 0.15, level: float = 0.95) -> tuple[bool, str, dict]:
+    """(passed, message, summary) for paired candidate/baseline ratios: it fails only when the
+    median ratio is below ``1 - tolerance`` and the interval's upper end is below 1."""
+    med = statistics.median(ratios)
+    low, high, coverage = median_ci(ratios, level)
+    summary = {"ratio": med, "ci_low": low, "ci_high": high, "ci_coverage": coverage, "tolerance": tolerance}
+    what = f"candidate / baseline {med:.3f} (median of {len(ratios)} paired rounds, {coverage:.1%} CI [{low:.3f}, {high:.3f}])"
+    if med < 1.0 - tolerance and high < 1.0:
+        return False, f"REGRESSION: {what}: more than {tolerance:.0%} slower", summary
+    if med < 1.0 - tolerance:
+        return True, f"inconclusive, passed: {what}: the interval reaches 1", summary
+    return True, f"ok: {what}", summary
+
+
+# --- the timed process ---------------------------------------------------------------------------
+
+
+def _worker(batch: int, steps: int, calls: int) -> dict:
+    """Runs in a checkout's own process: times its ``VecCC4`` rollout; prints one JSON line."""
     import jax
     import jax.numpy as jnp
 
+    import acdzero_jax
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4.policies import random as random_policy
     from acdzero_jax.envs.cc4.wrappers import VecCC4
+    from acdzero_jax.runtime import enable_compilation_cache
 
+    enable_compilation_cache()  # compile time is not what this guards
     vec = VecCC4(CC4Env(), batch)
     state, ts = jax.jit(vec.reset)(jax.random.key(0))
 
@@ -65,114 +108,156 @@ def _simulator(batch: int, steps: int):
 
         return jax.lax.scan(body, (state, ts), jax.random.split(key, steps))[0]
 
-    return lambda: jax.block_until_ready(rollout(state, ts, jax.random.key(1)))
-
-
-def _reference(batch: int, steps: int):
-    """A fixed workload shaped like a simulator step (137 hosts x 32 words, 6 x 48 records, 193
-    random words per environment): keep it unchanged, or the committed ratio means nothing."""
-    import jax
-    import jax.numpy as jnp
-
-    H, W, S = 137, 32, 288
-
-    def one(carry, key):
-        words, recs, svc = carry  # uint32[H, W], int32[S], int8[H, 9]
-        bits = jax.random.bits(key, (193,), jnp.uint32)
-        u = (bits & 0xFFFF).astype(jnp.float32) / 65536.0
-        per_rec = jnp.concatenate([bits, bits[: S - 193] >> 11])  # [S]
-        host = (per_rec % H).astype(jnp.int32)
-        word = (recs >> 5) & (W - 1)
-        listed = ((words[host, word] >> (recs & 31).astype(jnp.uint32)) & 1) == 1
-        recs = jnp.where(listed & (per_rec & 0x100 != 0), recs + 1, recs ^ (per_rec & 7).astype(jnp.int32))
-        top = jnp.zeros(H, jnp.int32).at[host].max(recs & 1023)
-        words = words.at[host[:6], word[:6]].add(jnp.uint32(1) << (recs[:6] & 31).astype(jnp.uint32))
-        on = (jnp.arange(H)[None, :] == host[:5, None]).any(0)
-        svc = jnp.where(on[:, None], jnp.int8(100), jnp.maximum(svc - (u[:9] > 0.5).astype(jnp.int8), -1))
-        count = jax.lax.population_count(words).astype(jnp.int32).sum(1)
-        return (words, recs, svc), (top.max() + count.max()).astype(jnp.float32) + u.sum()
-
-    def batched(carry, key):
-        carry, out = jax.vmap(one)(carry, jax.random.split(key, batch))
-        return carry, out.sum()
-
-    carry = (jnp.zeros((batch, H, W), jnp.uint32), jnp.zeros((batch, S), jnp.int32),
-             jnp.full((batch, H, 9), 100, jnp.int8))
-
-    @jax.jit
-    def rollout(carry, key):
-        return jax.lax.scan(batched, carry, jax.random.split(key, steps))
-
-    return lambda: jax.block_until_ready(rollout(carry, jax.random.key(1)))
-
-
-def measure(batch: int, steps: int, rounds: int) -> dict:
-    """Alternate timed calls of both workloads; per-round rates and the median paired ratio."""
-    from acdzero_jax.runtime import enable_compilation_cache
-
-    enable_compilation_cache()  # compile time is not what this guards
-    sim, ref = _simulator(batch, steps), _reference(batch, steps)
     t0 = time.perf_counter()
-    sim(), ref()  # compile + first call
-    compile_s = time.perf_counter() - t0
-    sim_rates, ref_rates = [], []
-    for r in range(rounds):
-        for name, fn in ((("sim", sim), ("ref", ref)) if r % 2 == 0 else (("ref", ref), ("sim", sim))):
-            c0 = time.process_time()
-            fn()
-            rate = batch * steps / max(time.process_time() - c0, 1e-9)
-            (sim_rates if name == "sim" else ref_rates).append(rate)
-    ratios = [s / f for s, f in zip(sim_rates, ref_rates)]
-    return {"ratio": statistics.median(ratios), "ratios": ratios,
-            "simulator_steps_per_cpu_s": statistics.median(sim_rates),
-            "reference_steps_per_cpu_s": statistics.median(ref_rates),
-            "compile_and_first_call_s": compile_s}
+    jax.block_until_ready(rollout(state, ts, jax.random.key(1)))
+    first = time.perf_counter() - t0
+    rates, cpu_rates = [], []
+    for c in range(calls):
+        w0, c0 = time.perf_counter(), time.process_time()
+        jax.block_until_ready(rollout(state, ts, jax.random.key(2 + c)))
+        rates.append(batch * steps / max(time.perf_counter() - w0, 1e-9))
+        cpu_rates.append(batch * steps / max(time.process_time() - c0, 1e-9))
+    return {"rate": statistics.median(rates), "rates": rates, "cpu_rate": statistics.median(cpu_rates),
+            "compile_and_first_call_s": first, "package": os.path.dirname(os.path.abspath(acdzero_jax.__file__))}
 
 
-def _commit() -> str | None:
+def _run_worker(tree: str, batch: int, steps: int, calls: int, timeout: int) -> dict:
+    """A fresh process that imports ``acdzero_jax`` from ``tree`` (and only from there)."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--batch", str(batch), "--steps", str(steps),
+           "--calls", str(calls)]
+    env = dict(os.environ, PYTHONPATH=tree)
+    out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
+    if out.returncode != 0:
+        raise RuntimeError(f"the timed process in {tree} failed:\n{out.stderr[-3000:]}")
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    if os.path.realpath(res["package"]) != os.path.realpath(os.path.join(tree, "acdzero_jax")):
+        raise RuntimeError(f"the timed process in {tree} imported acdzero_jax from {res['package']}")
+    return res
+
+
+# --- revisions -----------------------------------------------------------------------------------
+
+
+def _git(*args: str) -> str:
+    out = subprocess.run(["git", "-C", ROOT, *args], capture_output=True, text=True, timeout=120)
+    if out.returncode != 0:
+        raise ValueError(f"git {' '.join(args)}: {out.stderr.strip() or out.stdout.strip()}")
+    return out.stdout.strip()
+
+
+def resolve(rev: str) -> str:
+    """The full commit of ``rev``, with a clear error when this clone does not have it."""
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              timeout=10).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
+        return _git("rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}")
+    except ValueError:
+        raise ValueError(f"revision {rev!r} is not a commit of this clone ({ROOT}); "
+                         "fetch it or name another (`git log --oneline`)") from None
+
+
+def checkout(commit: str) -> str:
+    """The tracked files of ``commit`` in a folder of their own outside the work tree (reused)."""
+    folder = os.path.join(CHECKOUTS, commit)
+    if not os.path.exists(os.path.join(folder, ".complete")):
+        os.makedirs(folder, exist_ok=True)
+        archive = subprocess.run(["git", "-C", ROOT, "archive", commit], capture_output=True, timeout=300, check=True)
+        subprocess.run(["tar", "-x", "-C", folder], input=archive.stdout, check=True, timeout=300)
+        open(os.path.join(folder, ".complete"), "w").close()
+    return folder
+
+
+def _describe(spec: str) -> dict:
+    """``{"label", "commit", "dirty", "tree"}`` for a revision or the working tree."""
+    if spec == WORKTREE:
+        dirty = bool(_git("status", "--porcelain", "--untracked-files=no", "--", "acdzero_jax"))
+        return {"label": "working tree", "commit": resolve("HEAD"), "dirty": dirty, "tree": ROOT}
+    commit = resolve(spec)
+    return {"label": spec[:10] if commit.startswith(spec) else spec, "commit": commit, "dirty": False,
+            "tree": checkout(commit)}
+
+
+def baseline_commit(path: str) -> str:
+    if not os.path.exists(path):
+        raise ValueError(f"no baseline file {path}: name a revision with --against REV, or write one with --update")
+    with open(path) as f:
+        base = json.load(f)
+    if "baseline_commit" not in base:
+        raise ValueError(f"{path} names no baseline_commit (an old ratio file?): rewrite it with --update")
+    return base["baseline_commit"]
+
+
+def measure(candidate: dict, baseline: dict, batch: int, steps: int, rounds: int, calls: int,
+            timeout: int = 900, progress=print) -> list[dict]:
+    """``rounds`` paired rounds, the order alternating; each side a fresh process per round."""
+    out = []
+    for r in range(rounds):
+        sides = (("candidate", candidate), ("baseline", baseline))
+        res = {name: _run_worker(side["tree"], batch, steps, calls, timeout)
+               for name, side in (sides if r % 2 == 0 else sides[::-1])}
+        ratio = res["candidate"]["rate"] / res["baseline"]["rate"]
+        out.append({"candidate": res["candidate"]["rate"], "baseline": res["baseline"]["rate"], "ratio": ratio,
+                    "cpu_ratio": res["candidate"]["cpu_rate"] / res["baseline"]["cpu_rate"], "first": sides[r % 2][0]})
+        progress(f"  round {r + 1}/{rounds}: candidate {res['candidate']['rate']:,.0f}, baseline "
+                 f"{res['baseline']['rate']:,.0f} env-steps/s, ratio {ratio:.3f} (per CPU-s: "
+                 f"{out[-1]['cpu_ratio']:.3f})", flush=True)
+    return out
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--against", default=None, help="baseline revision (default: baseline_commit of --baseline)")
+    p.add_argument("--candidate", default=WORKTREE, help="candidate revision (default: the working tree)")
+    p.add_argument("--baseline", default=DEFAULT_BASELINE, help="JSON naming the committed baseline revision")
     p.add_argument("--batch", type=int, default=512)
     p.add_argument("--steps", type=int, default=50, help="steps per timed call")
-    p.add_argument("--rounds", type=int, default=6, help="timed calls of each workload, alternating")
-    p.add_argument("--tolerance", type=float, default=0.15, help="allowed fall of the ratio (fraction)")
-    p.add_argument("--baseline", default=DEFAULT_BASELINE, help="JSON with the committed ratio")
+    p.add_argument("--calls", type=int, default=3, help="timed calls per process (their median is its rate)")
+    p.add_argument("--rounds", type=int, default=10, help="paired rounds (two processes each)")
+    p.add_argument("--tolerance", type=float, default=0.15, help="allowed slowdown of the candidate (fraction)")
+    p.add_argument("--level", type=float, default=0.95, help="confidence level of the ratio's interval")
     p.add_argument("--out", default="results/bench_guard_last.json", help="where this run's JSON goes")
-    p.add_argument("--update", action="store_true", help="write this run as the committed baseline")
+    p.add_argument("--update", action="store_true", help="name HEAD (or --candidate) the committed baseline; no timing")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    if a.worker:
+        print(json.dumps(_worker(a.batch, a.steps, a.calls)))
+        return 0
+    for name in ("batch", "steps", "calls", "rounds"):
+        if getattr(a, name) < 1:
+            p.error(f"--{name} must be >= 1, got {getattr(a, name)}")
+    if not 0.0 < a.tolerance < 1.0 or not 0.0 < a.level < 1.0:
+        p.error("--tolerance and --level must lie in (0, 1)")
 
     from experiments._bench import machine_info, write_json
 
-    res = measure(a.batch, a.steps, a.rounds)
-    committed = None
-    if os.path.exists(a.baseline):
-        with open(a.baseline) as f:
-            base = json.load(f)
-        if (base.get("batch"), base.get("steps")) == (a.batch, a.steps):
-            committed = base["ratio"]
-        else:
-            print(f"baseline {a.baseline} was measured at batch {base.get('batch')} x {base.get('steps')} steps; "
-                  f"not comparable with {a.batch} x {a.steps}")
-    passed, message = judge(res["ratio"], committed, a.tolerance)
-    payload = {**res, "batch": a.batch, "steps": a.steps, "rounds": a.rounds, "tolerance": a.tolerance,
-               "committed_ratio": committed, "baseline": a.baseline, "passed": passed, "message": message,
-               "commit": _commit(), "date": time.strftime("%Y-%m-%d"), "machine": machine_info(),
-               "command": "python -m experiments.bench_guard " + " ".join(sys.argv[1:] if argv is None else argv)}
-    print(f"simulator {res['simulator_steps_per_cpu_s']:.0f} env-steps per CPU-s, reference "
-          f"{res['reference_steps_per_cpu_s']:.0f} per CPU-s, ratio {res['ratio']:.4f} "
-          f"(rounds: {' '.join(f'{r:.3f}' for r in res['ratios'])})")
+    try:
+        if a.update:
+            commit = resolve("HEAD" if a.candidate == WORKTREE else a.candidate)
+            write_json(a.baseline, {"baseline_commit": commit, "subject": _git("log", "-1", "--format=%s", commit),
+                                    "date": time.strftime("%Y-%m-%d"),
+                                    "how": "python -m experiments.bench_guard compares the working tree with this commit"})
+            print(f"baseline revision is now {commit[:10]} ({a.baseline})")
+            return 0
+        candidate = _describe(a.candidate)
+        baseline = _describe(a.against or baseline_commit(a.baseline))
+    except ValueError as e:
+        p.error(str(e))
+    print(f"candidate: {candidate['label']} ({candidate['commit'][:10]}{', with uncommitted changes' if candidate['dirty'] else ''}); "
+          f"baseline: {baseline['label']} ({baseline['commit'][:10]}); {a.rounds} rounds of batch {a.batch} x "
+          f"{a.steps} steps x {a.calls} calls", flush=True)
+    rounds = measure(candidate, baseline, a.batch, a.steps, a.rounds, a.calls)
+    passed, message, summary = judge([r["ratio"] for r in rounds], a.tolerance, a.level)
+    cand_rate = statistics.median(r["candidate"] for r in rounds)
+    base_rate = statistics.median(r["baseline"] for r in rounds)
+    print(f"candidate {cand_rate:,.0f}, baseline {base_rate:,.0f} env-steps/s (medians)")
     print(message)
-    write_json(a.out, payload)
-    if a.update:
-        write_json(a.baseline, {k: v for k, v in payload.items() if k not in ("committed_ratio", "passed", "message")})
-        return 0
+    affinity = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    write_json(a.out, {
+        **summary, "passed": passed, "message": message,
+        "candidate": {k: candidate[k] for k in ("label", "commit", "dirty")}, "baseline": {k: baseline[k] for k in ("label", "commit")},
+        "candidate_env_steps_per_s": cand_rate, "baseline_env_steps_per_s": base_rate,
+        "cpu_time_ratio": statistics.median(r["cpu_ratio"] for r in rounds), "rounds": rounds,
+        "batch": a.batch, "steps": a.steps, "calls": a.calls, "cpu_affinity": affinity,
+        "date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine_info(),
+        "command": "python -m experiments.bench_guard " + " ".join(sys.argv[1:] if argv is None else argv)})
     return 0 if passed else 1
 
 

@@ -106,7 +106,7 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
 # Every documented command, run in miniature
 # ---------------------------------------------------------------------------------------------
 # Each command runs in-process (its module's ``main``) from a scratch folder in which
-# ``results/checkpoints``, ``results/runs``, ``results/reference`` and ``results/levers`` are the
+# ``results/checkpoints``, ``results/runs``, ``results/reference``, ``results/levers`` and ``results/triage`` are the
 # repository's own (read only: committed checkpoints load as documented) and everything else --
 # run folders, reports, figures -- is written fresh. A command is made tiny without changing what
 # it exercises: the smoke preset and a few env-steps for training (a documented ``--resume``
@@ -115,7 +115,7 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
 # runs the first documented command of each module (tests/test_cli.py covers training, resuming
 # and evaluation beside them); the others, mostly a compilation each, are marked slow
 # (``pytest -m slow``), like the few modules whose smallest run takes minutes.
-_LINKED = ("checkpoints", "runs", "reference", "levers")
+_LINKED = ("checkpoints", "runs", "reference", "levers", "triage")
 _SLOW_MODULES = {"experiments.bench_agent", "experiments.red_teams", "experiments.search_advantage",
                  "experiments.red_probe", "experiments.model_consistency", "experiments.oracle_bound"}
 
@@ -195,8 +195,12 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(_opt(argv, "--envs", 4), "--every", 200), "--steps", 5)
     elif name == "bench_env":
         argv = _opt(_opt(argv, "--batches", 1), "--env-steps", 2000)
-    elif name == "bench_guard":
-        argv = _opt(_opt(_opt(argv, "--batch", 8), "--steps", 4), "--rounds", 1)
+    elif name == "bench_guard":  # one round of tiny calls: the verdict is test_bench_guard's, not timed here
+        argv = _opt(_opt(_opt(_opt(_opt(argv, "--batch", 8), "--steps", 4), "--rounds", 1), "--calls", 1),
+                    "--tolerance", 0.99)
+        argv = ["HEAD" if a in ("REV", "REV2") else a for a in argv]  # the docs' placeholders for revisions
+        if "--against" not in argv and "--update" not in argv:  # the committed baseline, read (never written) here
+            argv = _opt(argv, "--baseline", os.path.join(ROOT, "results", "bench_guard.json"))
     elif name == "bench_agent":
         argv = argv + ["--quick"]
     elif name == "archive_run":  # on a copy: the tiny run keeps its snapshots for the other commands
