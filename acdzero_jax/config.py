@@ -89,7 +89,7 @@ class CapacityConfig:
             raise ValueError(f"CapacityConfig.update_overflow must be 'drop' or 'full', got {self.update_overflow!r}")
 
 
-TEACHERS = ("analyse_oldest_restore", "analyse_alerted_restore")  # policies.TEACHER_TARGETS
+TEACHERS = ("analyse_oldest_restore", "analyse_alerted_restore", "alert_triage")  # policies.TEACHER_TARGETS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,7 +116,8 @@ class AuxConfig:
     # actor visits (DAgger-style), where the teacher is ``teacher``'s target distribution
     # (``policies.TEACHER_TARGETS``; read from blue's view only): "analyse_oldest_restore", the
     # Analyse -> Restore loop in a permutation-invariant form, or "analyse_alerted_restore", the
-    # loop Analysing first the hosts with an alert its last Analyse has not seen. Its
+    # loop Analysing first the hosts with an alert its last Analyse has not seen, or "alert_triage",
+    # the best public heuristic's triage (Restore root, Remove user shells, decoys). Its
     # weight falls linearly to ``teacher_floor`` over the first ``teacher_anneal`` of the updates,
     # so PPO and the search then improve past the teacher rather than copy it. A floor above 0
     # keeps a KL anchor to the teacher for the rest of the run (PPO regularised towards it).

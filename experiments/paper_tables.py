@@ -81,7 +81,8 @@ REFERENCE_ROWS = [("sleep", "Sleep (reference policy)"),
                   ("analyse_restore", "Analyse -> Restore loop (reference policy: the leaderboard's level)")]
 # the recipe's tables also show the policy its learners distil (aux.teacher)
 RECIPE_REFERENCE_ROWS = REFERENCE_ROWS + [
-    ("analyse_alerted_restore", "Analyse -> Restore, alerted hosts first (reference policy: the recipe's teacher)")]
+    ("analyse_alerted_restore", "Analyse -> Restore, alerted hosts first (reference policy: the recipe's teacher)"),
+    ("alert_triage", "Triage: Restore root, Remove user shells, decoys (reference policy: the best public heuristic's rules)")]
 _RUN = re.compile(r"^(?P<group>.+)-s(?P<seed>\d+)$")
 
 

@@ -10,7 +10,8 @@ with ``Submission.AGENTS`` and ``Submission.wrap``). On CybORG (``--env cyborg``
 own wrapper and the official loop (``evaluation.cyborg.run_submission_cyborg``). On the simulator
 (``--env jax``) its agents get what that wrapper hands them, made from the blue view
 (``envs.cc4.submission_env``; ``--handing raw`` for wrappers that hand the fixed action space and the
-raw observation, ``mae`` for EnterpriseMAE unchanged). Importing the agents needs what they import
+raw observation through ``action_space``, ``fixed`` for BlueFixedActionWrapper subclasses whose agents
+get the raw observation and return CybORG action objects, ``mae`` for EnterpriseMAE unchanged). Importing the agents needs what they import
 (CybORG, for agents derived from its ``BaseAgent``). Writes the score statistics, the breakdown by
 type x zone x phase on both engines and, on the simulator, the interpretable metrics.
 """
@@ -69,7 +70,10 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--submission", required=True, help="a submission folder (submission.py with Submission)")
     p.add_argument("--env", choices=["jax", "cyborg"], default="jax")
-    p.add_argument("--handing", choices=["raw", "mae"], default="raw", help="what the wrapper hands the agents (jax)")
+    p.add_argument("--handing", choices=["raw", "fixed", "mae"], default="raw",
+                   help="what the wrapper hands the agents on the simulator: raw (EnterpriseMAE handing the fixed "
+                        "action space and raw observation through action_space), fixed (BlueFixedActionWrapper "
+                        "and its subclasses: the raw observation; actions may be CybORG objects), mae (vectors)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--red", choices=["fsm", "discovery_fsm", "sleep", "random_select"], default="fsm")

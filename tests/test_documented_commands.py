@@ -141,7 +141,7 @@ def miniature(module, argv, run_dir):
         parts = out.split("/")
         if len(parts) > 2 and parts[0] == "results" and parts[1] in _LINKED:
             argv = _opt(argv, "--out", "scratch/" + "/".join(parts[1:]))
-    if "--env" in argv and argv[argv.index("--env") + 1] == "cyborg" or name in ("fidelity", "run_submission") \
+    if "--env" in argv and argv[argv.index("--env") + 1] == "cyborg" or name in ("fidelity", "run_submission", "triage_parity") \
             or "--engine" in argv and argv[argv.index("--engine") + 1] == "cyborg":
         needs = "cyborg"  # run_submission: a published entry's agents import CybORG
     elif "--coordinator" in argv:
@@ -184,9 +184,12 @@ def miniature(module, argv, run_dir):
         for flag in ("--ours", "--cyborg"):
             argv = _opt(argv, flag, os.path.join(ROOT, argv[argv.index(flag) + 1]))
         argv = _opt(argv, "--out", "engines.md")
-    elif name == "run_submission":  # a published entry fetched outside the repository (ACDZERO_SUBMISSION)
-        argv = _opt(_opt(argv, "--submission", os.environ.get("ACDZERO_SUBMISSION", "no-submission")),
-                    "--episodes", 1)
+    elif name in ("run_submission", "triage_parity"):
+        # a published entry fetched outside the repository: PUNCH's (ACDZERO_SUBMISSION), or the triage
+        # heuristic (ACDZERO_TRIAGE_ENTRY) for the commands of its BlueFixedActionWrapper handing
+        triage = name == "triage_parity" or "fixed" in argv
+        folder = os.environ.get("ACDZERO_TRIAGE_ENTRY" if triage else "ACDZERO_SUBMISSION", "no-submission")
+        argv = _opt(_opt(argv, "--submission", folder), "--episodes", 1)
         if "--out" in argv:
             argv = _opt(argv, "--out", "submission.json")
     elif name == "model_consistency":
@@ -253,8 +256,10 @@ def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monk
             import_cyborg()
         except CybORGUnavailable as e:
             pytest.skip(f"CybORG is not installed ({e})")
-        if module == "experiments.run_submission" and not os.path.exists(mini[mini.index("--submission") + 1]):
-            pytest.skip("set ACDZERO_SUBMISSION to a CC4 submission folder (its code is not in this repository)")
+        if module in ("experiments.run_submission", "experiments.triage_parity") \
+                and not os.path.exists(mini[mini.index("--submission") + 1]):
+            pytest.skip("set ACDZERO_SUBMISSION (PUNCH's entry) or ACDZERO_TRIAGE_ENTRY (the triage heuristic) to a CC4 "
+                        "submission folder (their code is not in this repository)")
     monkeypatch.chdir(ws)
     from experiments import cc4_train
 

@@ -106,6 +106,7 @@ class CybORGBlueView:
         self.found = np.zeros((C.N_HOSTS, 2), bool)
         self.analysed = np.zeros(C.N_HOSTS, bool)
         self.last_analysed = np.full(C.N_HOSTS, -1, np.int32)
+        self.last_removed = np.full(C.N_HOSTS, -1, np.int32)
         self.last = np.full((2, C.N_HOSTS), -1, np.int32)
         self.messages = np.zeros((C.N_BLUE, C.MESSAGE_BITS), bool)
         self.decoys = np.zeros((C.N_HOSTS, 4), bool)
@@ -150,10 +151,13 @@ class CybORGBlueView:
                     k = DECOY_BY_NAME.get(name_of(proc.get("service_name")))
                     if k is not None:
                         self.decoys[host, k] = True
+            elif verb == C.B_REMOVE:  # what the agent did itself
+                self.last_removed[host] = self.t - 1
             elif verb == C.B_RESTORE:  # the host is back to its snapshot: no files, no decoys
                 self.found[host] = False
                 self.analysed[host] = False
                 self.last_analysed[host] = -1
+                self.last_removed[host] = -1
                 self.decoys[host] = False
                 self.last[:, host] = -1
         self._parse(obs)
@@ -193,4 +197,5 @@ class CybORGBlueView:
             decoys=jnp.asarray(self.decoys), found_cmd=jnp.asarray(self.found[:, 0]),
             found_esc=jnp.asarray(self.found[:, 1]), analysed=jnp.asarray(self.analysed),
             last_analysed=jnp.asarray(self.last_analysed, jnp.int32),
+            last_removed=jnp.asarray(self.last_removed, jnp.int32),
             last_proc=jnp.asarray(self.last[0]), last_net=jnp.asarray(self.last[1]))

@@ -85,7 +85,7 @@ class CC4Env:
             host_exists=state.topo.host_exists & jnp.asarray(C.HOST_BLUE_KNOWN),
             decoys=state.hosts.svc[:, C.SVC_D_APACHE:] >= 0,
             found_cmd=state.blue.found_cmd, found_esc=state.blue.found_esc, analysed=state.blue.analysed,
-            last_analysed=state.blue.last_analysed,
+            last_analysed=state.blue.last_analysed, last_removed=state.blue.last_removed,
             last_proc=state.blue.last_proc, last_net=state.blue.last_net,
         )
 
@@ -147,9 +147,13 @@ class CC4Env:
             dropped = ex.dropped
             ria = jnp.zeros(C.N_SUBNETS, jnp.int32).at[_HOST_SUBNET[ex.host]].add(impact_exec.astype(jnp.int32))
 
-        analysed_now = ((exec_verb == C.B_ANALYSE)[:, None] & (jnp.arange(C.N_HOSTS)[None] == exec_host[:, None])).any(0)
+        on_host = jnp.arange(C.N_HOSTS)[None] == exec_host[:, None]  # [B, H]
+        analysed_now = ((exec_verb == C.B_ANALYSE)[:, None] & on_host).any(0)
+        removed_now = ((exec_verb == C.B_REMOVE)[:, None] & on_host).any(0)
+        restored_now = ((exec_verb == C.B_RESTORE)[:, None] & on_host).any(0)
         blue = blue.replace(messages=messages, last_proc=jnp.where(hosts.proc_event, t, blue.last_proc),
                             last_analysed=jnp.where(analysed_now, t, jnp.where(blue.analysed, blue.last_analysed, -1)),
+                            last_removed=jnp.where(removed_now, t, jnp.where(restored_now, -1, blue.last_removed)),
                             last_net=jnp.where(hosts.net_event, t, blue.last_net))
         t_next = t + 1
         events = jnp.stack([lwf, asf, ria]).astype(jnp.int32)  # [3, 9]

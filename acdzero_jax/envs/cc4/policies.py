@@ -27,10 +27,16 @@
   ``analyse_restore_target``.
 * ``analyse_alerted_restore``: ``analyse_oldest_restore`` Analysing first the hosts with an alert
   (process creation or connection) that their last Analyse has not seen.
+* ``alert_triage``: the best public CC4 heuristic's triage, written from its description
+  (``alert_triage_target``): Restore where root was found, Remove where only a user shell was,
+  Analyse alerted hosts first, a decoy on every host without one, else the round-robin Analyse.
+  ``TRIAGE_VARIANTS`` switch one rule off each (``alert_triage-no_decoys`` ...).
 * ``random_unmasked``: uniform over all ``[0, n_actions)`` indices of the agent, absent-slot ones
   included (they execute Sleep): the policy behind ``reference.json``'s "random" figures.
 """
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import numpy as np
@@ -46,6 +52,10 @@ _RECOVER = jnp.asarray((A.ACTION_VERB == C.B_REMOVE) | (A.ACTION_VERB == C.B_RES
 _RESTORE = jnp.asarray(A.ACTION_VERB == C.B_RESTORE) & ~jnp.asarray(A.ACTION_IS_PADDING)
 _HOST = jnp.asarray(np.maximum(A.ACTION_HOST, 0))
 _ANALYSE = jnp.asarray(A.ACTION_VERB == C.B_ANALYSE) & ~jnp.asarray(A.ACTION_IS_PADDING)
+_REMOVE = jnp.asarray(A.ACTION_VERB == C.B_REMOVE) & ~jnp.asarray(A.ACTION_IS_PADDING)
+_DECOY = jnp.asarray(A.ACTION_VERB == C.B_DECOY) & ~jnp.asarray(A.ACTION_IS_PADDING)
+_ON_SERVER = jnp.asarray(C.HOST_IS_SERVER[np.maximum(A.ACTION_HOST, 0)] & (A.ACTION_HOST >= 0))
+_HARAKA = 2  # BlueObservation.decoys columns: Apache, Tomcat, Haraka, Vsftpd
 
 
 def _analyse_position() -> np.ndarray:
@@ -150,6 +160,84 @@ def analyse_alerted_restore_target(obs, mask):
     return jnp.where(use, aimed / jnp.maximum(aimed.sum(-1, keepdims=True), 1), base)
 
 
+@dataclasses.dataclass(frozen=True)
+class TriageOptions:
+    """The rules of ``alert_triage`` (each can be switched off to measure what it adds).
+
+    * ``remove``: a host whose last Analyse found ``cmd.sh`` only (a user-level shell) is Removed,
+      once per such Analyse; False: it is Restored, like a host where ``escalate.sh`` was found.
+    * ``decoys``: with nothing to recover or analyse first, an agent deploys one decoy on each of its
+      hosts that has none (the host it analysed last first; again after a Restore took them away).
+    * ``alert_priority``: hosts with an alert since their last Analyse are Analysed before the
+      round-robin (servers before user hosts); False: the round-robin alone.
+    * ``decoy_alarm``: a network event on a host carrying a Haraka decoy (port 25) since its last
+      Analyse is treated as an exploit of the decoy and the host is Restored. The entry reads the
+      connection's port; blue's view here has the event without its port, so a scan that lists
+      the decoy raises it too. Off by default (``alert_triage-decoy_alarm`` measures it).
+    """
+
+    remove: bool = True
+    decoys: bool = True
+    alert_priority: bool = True
+    decoy_alarm: bool = False
+
+
+def _first_nonempty(*tiers):
+    """bool[5, A]: per agent, the first tier with a candidate (all False if none has one)."""
+    pick = tiers[-1]
+    for tier in reversed(tiers[:-1]):
+        pick = jnp.where(tier.any(-1, keepdims=True), tier, pick)
+    return pick
+
+
+def alert_triage_target(obs, mask, options: TriageOptions = TriageOptions()):
+    """f32[5, A]: the triage loop of the best public CC4 heuristic, written from its description.
+
+    Per idle agent, the first non-empty tier, uniform within it:
+
+    1. **Restore** the hosts whose last Analyse found ``escalate.sh`` (root; a Remove cannot kill
+       it), and with ``options.decoy_alarm`` those where a Haraka decoy saw a connection;
+    2. **Remove** the hosts whose last Analyse found ``cmd.sh`` alone and that were not Removed
+       since (``obs.last_removed`` < ``obs.last_analysed``): Remove kills the shell but leaves the
+       file, so a later Analyse that finds it again queues another Remove;
+    3. **Analyse** the hosts with an alert (process creation or connection) since their last
+       Analyse, servers first;
+    4. **DeployDecoy** on a host without a decoy, the most recently analysed first;
+    5. **Analyse** the host analysed longest ago (the round-robin of ``analyse_restore_target``).
+
+    A busy agent's target is its Sleep. Everything it reads is blue's own view: what its Analyses
+    returned and when, when it Removed, the decoys it placed and the alerts it was shown. No host
+    identity beyond server / user, so the order within a tier is uniform.
+    """
+    found_cmd, found_esc = obs.found_cmd[_HOST], obs.found_esc[_HOST]  # [5, A]
+    last_analysed, last_removed = obs.last_analysed[_HOST], obs.last_removed[_HOST]
+    restore_due = found_esc | (found_cmd & (not options.remove))
+    if options.decoy_alarm:
+        hit = (obs.last_net >= 0) & (obs.last_net > obs.last_analysed) & obs.decoys[:, _HARAKA]
+        restore_due = restore_due | hit[_HOST]
+    restore = mask & _RESTORE & restore_due
+    remove = mask & _REMOVE & found_cmd & ~found_esc & (last_removed < last_analysed)
+    if not options.remove:
+        remove = jnp.zeros_like(remove)
+    alert = jnp.maximum(obs.last_proc, obs.last_net)
+    fresh = ((alert >= 0) & (alert >= obs.last_analysed))[_HOST]
+    aimed = mask & _ANALYSE & fresh
+    if not options.alert_priority:
+        aimed = jnp.zeros_like(aimed)
+    analyse = mask & _ANALYSE
+    last = jnp.where(analyse, last_analysed, jnp.iinfo(jnp.int32).max)
+    oldest = analyse & (last == last.min(-1, keepdims=True))
+    decoy = mask & _DECOY & ~obs.decoys.any(-1)[_HOST]
+    if not options.decoys:
+        decoy = jnp.zeros_like(decoy)
+    recent = jnp.where(decoy, last_analysed, -2)
+    decoy = decoy & (recent == recent.max(-1, keepdims=True))
+    pick = _first_nonempty(restore, remove, aimed & _ON_SERVER, aimed, decoy, oldest)
+    sleep_1h = jnp.arange(A.MAX_ACTIONS)[None] == _SLEEP[:, None]
+    pick = jnp.where(pick.any(-1, keepdims=True) & ~obs.busy[:, None], pick, sleep_1h)
+    return pick / pick.sum(-1, keepdims=True)
+
+
 def _sample(target, mask, key):
     idx, _ = choose_uniform(target > 0, jax.random.uniform(key, mask.shape[:-1]))
     return idx.astype(jnp.int32)
@@ -165,13 +253,30 @@ def analyse_oldest_restore(obs, mask, key):
     return _sample(analyse_restore_target(obs, mask), mask, key)
 
 
+def alert_triage_policy(options: TriageOptions = TriageOptions()):
+    """The reference policy sampling ``alert_triage_target`` under ``options``."""
+    def policy(obs, mask, key):
+        return _sample(alert_triage_target(obs, mask, options), mask, key)
+    return policy
+
+
+# alert_triage's measured variants (RESULTS.md, "The triage reference"): each switches one rule off
+TRIAGE_VARIANTS = {"alert_triage": TriageOptions(),
+                   "alert_triage-no_decoys": TriageOptions(decoys=False),
+                   "alert_triage-restore_only": TriageOptions(remove=False),
+                   "alert_triage-no_alert_priority": TriageOptions(alert_priority=False),
+                   "alert_triage-decoy_alarm": TriageOptions(decoy_alarm=True)}
+alert_triage = alert_triage_policy()
+
 POLICIES = {"sleep": sleep, "random": random, "random_unmasked": random_unmasked,
             "blind_recover": blind_recover, "alert_restore": alert_restore,
             "analyse_restore": analyse_restore, "analyse_oldest_restore": analyse_oldest_restore,
-            "analyse_alerted_restore": analyse_alerted_restore}
+            "analyse_alerted_restore": analyse_alerted_restore, "alert_triage": alert_triage,
+            **{name: alert_triage_policy(o) for name, o in TRIAGE_VARIANTS.items() if name != "alert_triage"}}
 # the teachers of ``AuxConfig.teacher`` (config.TEACHERS): name -> target distribution f32[5, A]
 TEACHER_TARGETS = {"analyse_oldest_restore": analyse_restore_target,
-                   "analyse_alerted_restore": analyse_alerted_restore_target}
+                   "analyse_alerted_restore": analyse_alerted_restore_target,
+                   "alert_triage": alert_triage_target}
 
 
 def get_policy(name: str):

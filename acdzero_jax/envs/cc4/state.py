@@ -147,6 +147,7 @@ class BlueState:
     found_esc: chex.Array  # bool[H]: last Analyse of the host reported escalate.sh
     analysed: chex.Array  # bool[H]: host analysed at least once since its last Restore
     last_analysed: chex.Array  # int32[H]: step of the host's last Analyse since its Restore (-1 = none)
+    last_removed: chex.Array  # int32[H]: step of the host's last Remove since its Restore (-1 = none)
     last_proc: chex.Array  # int32[H]: last step with a process event on the host (-1 = none since Restore)
     last_net: chex.Array  # int32[H]: same for network events
     messages: chex.Array  # bool[B, 8]: messages sent at the last step (delivered to the others)
@@ -257,6 +258,7 @@ class BlueObservation:
     found_esc: chex.Array  # bool[H]
     analysed: chex.Array  # bool[H]
     last_analysed: chex.Array  # int32[H]: step of the agents' last Analyse of the host (-1: none since Restore)
+    last_removed: chex.Array  # int32[H]: step of the agents' last Remove of the host (-1: none since Restore)
     last_proc: chex.Array  # int32[H]: the agents' memory of their own past observations
     last_net: chex.Array  # int32[H]
 

@@ -95,7 +95,7 @@ def initial_state(key: jax.Array, topo: Topology, cfg: CC4Config) -> CC4State:
         blocks=jnp.zeros((C.N_SUBNETS, C.N_SUBNETS), bool),
         action=jnp.asarray(A.SLEEP_INDEX), remaining=jnp.zeros(C.N_BLUE, jnp.int32),
         found_cmd=jnp.zeros(H, bool), found_esc=jnp.zeros(H, bool), analysed=jnp.zeros(H, bool),
-        last_analysed=jnp.full(H, -1, jnp.int32), last_proc=jnp.full(H, -1, jnp.int32), last_net=jnp.full(H, -1, jnp.int32),
+        last_analysed=jnp.full(H, -1, jnp.int32), last_removed=jnp.full(H, -1, jnp.int32), last_proc=jnp.full(H, -1, jnp.int32), last_net=jnp.full(H, -1, jnp.int32),
         messages=jnp.zeros((C.N_BLUE, C.MESSAGE_BITS), bool),
     )
 

@@ -1,0 +1,94 @@
+"""Paired comparison of evaluation reports on the same episodes: what one rule or one defender is worth.
+
+    python -m experiments.compare_policies --base results/triage/val777/alert_triage.json \
+        results/triage/val777/alert_triage-*.json --out results/triage/variants_val777.md
+
+Each ``cc4_eval`` report of the same ``--seed`` and episode count scored the same episodes (the
+same topologies and environment keys at the start; the trajectories part where the policies
+do). For every other report, the table gives its score and its difference from ``--base``
+episode by episode (mean +- standard error over the episodes, and the normal 95 % interval), then
+the same paired difference per part of the score: local work failed (LWF), red impacts (RIA,
+with the contractor network, which no blue agent defends, apart), the Restores' cost, and per
+phase. Writes Markdown and a JSON beside it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from acdzero_jax.evaluation.stats import mean_ci
+
+PARTS = [("LWF", "LWF"), ("RIA", "RIA"), ("zone CN", "CN zone"), ("restore cost", "Restores"),
+         ("phase 0", "phase 0"), ("phase 1", "phase 1"), ("phase 2", "phase 2")]
+
+
+def _load(path: str) -> dict:
+    try:
+        rep = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a readable cc4_eval report ({e})") from None
+    if "scores" not in rep:
+        raise ValueError(f"{path}: no per-episode scores (a cc4_eval report has 'scores')")
+    return rep
+
+
+def _name(path: str, rep: dict) -> str:
+    return rep.get("source") if isinstance(rep.get("source"), str) else Path(path).stem
+
+
+def compare(base: dict, other: dict) -> dict:
+    """``other - base`` paired over the episodes, for the score and each part."""
+    if (base.get("seed"), len(base["scores"])) != (other.get("seed"), len(other["scores"])):
+        raise ValueError(f"the reports did not score the same episodes: seed {base.get('seed')} x "
+                         f"{len(base['scores'])} against seed {other.get('seed')} x {len(other['scores'])}")
+    out = {"score": other["score_mean"], "diff": mean_ci(np.subtract(other["scores"], base["scores"]))}
+    pb, po = base["breakdown"].get("per_episode", {}), other["breakdown"].get("per_episode", {})
+    for key, _ in PARTS:
+        if key in pb and key in po:
+            out[key] = mean_ci(np.subtract(po[key], pb[key]))
+    return out
+
+
+def markdown(base_name: str, base: dict, rows: list[tuple[str, dict]], command: str) -> str:
+    head = ["report", "score", f"minus {base_name} (paired)", "95 % CI"] + [label for _, label in PARTS]
+    lines = [f"Paired over the {len(base['scores'])} episodes of seed {base.get('seed')}; `{base_name}` scores "
+             f"{base['score_mean']:.1f} +- {base['score_se']:.1f}.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, c in rows:
+        d = c["diff"]
+        parts = [f"{c[k]['mean']:+.1f} +- {c[k]['se']:.1f}" if k in c else "" for k, _ in PARTS]
+        lines.append(f"| {name} | {c['score']:.1f} | {d['mean']:+.1f} +- {d['se']:.1f} | "
+                     f"[{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}] | " + " | ".join(parts) + " |")
+    lines += ["", f"(mean +- standard error over the episodes; made by `{command}`)", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--base", required=True, help="the cc4_eval report the others are compared with")
+    p.add_argument("reports", nargs="+", help="cc4_eval reports of the same seed and episode count")
+    p.add_argument("--out", default=None, help="Markdown table (a .json is written beside it)")
+    a = p.parse_args(argv)
+    try:
+        base = _load(a.base)
+        others = [(path, _load(path)) for path in a.reports if Path(path).resolve() != Path(a.base).resolve()]
+        rows = [(_name(path, rep), compare(base, rep)) for path, rep in others]
+    except ValueError as e:
+        p.error(str(e))
+    command = "python -m experiments.compare_policies " + " ".join(sys.argv[1:] if argv is None else argv)
+    text = markdown(_name(a.base, base), base, rows, command)
+    print(text)
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(text)
+        Path(a.out).with_suffix(".json").write_text(json.dumps(
+            {"base": a.base, "base_score": base["score_mean"], "rows": dict(rows), "command": command}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
