@@ -23,6 +23,7 @@ def test_readme_python_snippets_run():
         exec(compile(block, "README.md", "exec"), ns)  # noqa: S102
     assert ns["scores"].shape == (8,)
     assert int(ns["runner"].update) == 1
+    assert ns["obs"]["blue_agent_4"].shape == (210,) and set(ns["dones"]) == set(ns["marl"].agents) | {"__all__"}
 
 
 @pytest.mark.slow
