@@ -192,6 +192,12 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(argv, "--submission", folder), "--episodes", 1)
         if "--out" in argv:
             argv = _opt(argv, "--out", "submission.json")
+    elif name == "jaxmarl_baseline":  # JaxMARL's own baseline file, fetched outside the repository
+        root = os.environ.get("ACDZERO_JAXMARL", "no-jaxmarl-checkout")
+        argv = [a.replace("PATH/JaxMARL", root) for a in argv]
+        argv = _opt(_opt(_opt(argv, "--set", "TOTAL_TIMESTEPS=2048"), "--val-episodes", 1), "--episodes", 1)
+        argv = _opt(_opt(argv, "--out", "scratch/jaxmarl"), "--config", os.path.join(ROOT, argv[argv.index("--config") + 1]))
+        needs = "jaxmarl-baselines"
     elif name == "model_consistency":
         argv = _opt(argv, "--rollouts", 1)
     elif name == "red_probe":
@@ -232,7 +238,8 @@ def workspace(tmp_path_factory):
 
 def _needs_marks(needs):
     return {"cyborg": [pytest.mark.cyborg], "multiprocess": [pytest.mark.multiprocess],
-            "devices": [pytest.mark.slow], "slow": [pytest.mark.slow], "": []}[needs]
+            "devices": [pytest.mark.slow], "slow": [pytest.mark.slow], "": [],
+            "jaxmarl-baselines": []}[needs]  # skips unless its baselines and their imports are here
 
 
 def _marks(i, module, argv):
@@ -249,6 +256,11 @@ _RUNS = [pytest.param(d, m, a, marks=_marks(i, m, a), id=f"{d}:{m[12:]} {' '.joi
 def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monkeypatch):
     ws, tiny = workspace
     mini, needs = miniature(module, argv, tiny)
+    if needs == "jaxmarl-baselines":
+        for m in ("jaxmarl", "distrax", "hydra", "wandb"):
+            pytest.importorskip(m, reason=f"JaxMARL's baselines import {m}")
+        if not os.path.exists(mini[mini.index("--file") + 1]):
+            pytest.skip("set ACDZERO_JAXMARL to a checkout of github:FLAIROx/JaxMARL (its baselines are not in this repository)")
     if needs == "cyborg":
         from acdzero_jax.envs.cyborg_bridge import CybORGUnavailable, import_cyborg
 
