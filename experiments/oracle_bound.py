@@ -68,7 +68,7 @@ EVAL_SEED = 12345
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", required=True, help="an actor-critic run folder (ACDZero, GCN/MLP PPO)")
+    p.add_argument("--checkpoint", default=None, help="an actor-critic run folder (ACDZero, GCN/MLP PPO)")
     p.add_argument("--episodes", type=int, default=4)
     p.add_argument("--starts", type=int, nargs="+", default=[100, 250, 400])
     p.add_argument("--agents", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="whose decisions (0-4)")
@@ -81,9 +81,22 @@ def parse_args(argv=None):
                    help="with --play: a reference policy (envs.cc4.policies) plays the episodes and every rollout, "
                         "to the episode's end (--horizon unused)")
     p.add_argument("--from-step", type=int, default=0, help="with --base: the look-ahead decides from this step on")
+    p.add_argument("--candidates-from", choices=["actor", "classes"], default="actor",
+                   help="with --base: the candidates are the actor's top --candidates (actor), or one action of each "
+                        "class (Analyse, Remove, Restore, DeployDecoy, Block, Allow) drawn uniformly among the agent's "
+                        "valid ones at each decision (classes; no checkpoint needed)")
+    p.add_argument("--episode-range", type=int, nargs=2, default=None, metavar=("FROM", "TO"),
+                   help="with --play N: play only episodes FROM..TO-1 of the N (their keys as in the whole run), so "
+                        "that a long study runs in parts; --merge combines the parts")
+    p.add_argument("--merge", nargs="+", default=None, metavar="PART",
+                   help="combine the reports of --episode-range parts of one --play study into --out (nothing is run)")
     p.add_argument("--seed", type=int, default=777)
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
+    if a.merge:
+        return a  # nothing is run: the parts' own arguments were checked when they ran
+    if a.episode_range is not None and not (a.play and 0 <= a.episode_range[0] < a.episode_range[1] <= a.play):
+        p.error("--episode-range FROM TO needs --play N with 0 <= FROM < TO <= N")
     if a.seed == EVAL_SEED:
         p.error(f"--seed {EVAL_SEED} is the evaluation seed of the reported tables; use a validation seed")
     if a.episodes < 1 or a.rollouts < 1 or a.candidates < (0 if a.play else 1):
@@ -99,6 +112,10 @@ def parse_args(argv=None):
             p.error("--base needs --play N (it improves whole episodes of the base policy)")
         if a.base not in POLICIES:
             p.error(f"--base {a.base!r} is not a reference policy; choose one of {sorted(POLICIES)}")
+    if a.candidates_from == "classes" and a.base is None:
+        p.error("--candidates-from classes goes with --play N --base POLICY")
+    if a.checkpoint is None and a.candidates_from != "classes":
+        p.error("--checkpoint is required (the actor), except with --base and --candidates-from classes")
     if not 0 <= a.from_step < 499 or (a.from_step and a.base is None):
         p.error("--from-step must lie in [0, 499), and goes with --base")
     a.starts = sorted(set(a.starts))
@@ -120,8 +137,42 @@ def cross_fit_gain(q: np.ndarray) -> tuple[float, float, int]:
     return float(np.mean(gains)), float(both[best] - both[0]), best
 
 
+def merge_parts(paths: list[str], out: str, argv=None) -> int:
+    """``--merge``: the parts' scores concatenated (in episode order) and summarised as one report."""
+    from acdzero_jax.evaluation.stats import mean_ci
+
+    parts = [json.loads(Path(p).read_text()) for p in paths]
+    same = ("mode", "base", "seed", "candidates", "rollouts", "candidates_from", "from_step")
+    for p in parts[1:]:
+        diff = [k for k in same if p.get(k) != parts[0].get(k)]
+        if diff:
+            print(f"error: the parts differ in {diff}; merge the parts of one study only", file=sys.stderr)
+            return 2
+    parts.sort(key=lambda p: p["episode_range"][0])
+    key = "base_scores" if parts[0].get("mode") == "play_over_base" else "actor_scores"
+    scores = np.concatenate([p["scores"] for p in parts])
+    own = np.concatenate([p[key] for p in parts])
+    decisions = sum(p["decisions"] for p in parts)
+    report = {k: parts[0].get(k) for k in same + ("algo", "checkpoint", "candidate_classes")}
+    report.update({"parts": paths, "episodes": len(scores), "lookahead": mean_ci(scores),
+                   ("base_score" if key == "base_scores" else "actor"): mean_ci(own), "gain": mean_ci(scores - own),
+                   "changed_frac": sum(p["changed_frac"] * p["decisions"] for p in parts) / max(decisions, 1),
+                   "decisions": decisions, "scores": scores.tolist(), key: own.tolist(),
+                   "cost": {"env_steps": sum(p["cost"]["env_steps"] for p in parts),
+                            "seconds": sum(p["cost"]["seconds"] for p in parts)},
+                   "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)})
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(json.dumps(report, indent=1))
+    g = report["gain"]
+    print(f"{len(scores)} episodes from {len(parts)} parts: gain {g['mean']:+.1f} +- {g['se']:.1f} "
+          f"(95 % CI [{g['ci95'][0]:+.1f}, {g['ci95'][1]:+.1f}]); wrote {out}")
+    return 0
+
+
 def main(argv=None):
     args = parse_args(argv)
+    if args.merge:
+        return merge_parts(args.merge, args.out, argv)
     from acdzero_jax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
@@ -137,6 +188,8 @@ def main(argv=None):
     from acdzero_jax.evaluation.stats import mean_ci as summary
     from acdzero_jax.loading import load_agents
 
+    if args.checkpoint is None:  # --base with --candidates-from classes: no actor involved
+        return play_over_base(args, None, None, {}, argv)
     try:
         agents, params, info = load_agents(args.checkpoint)
     except (CheckpointError, ValueError) as e:
@@ -245,6 +298,26 @@ def main(argv=None):
     return 0
 
 
+CANDIDATE_CLASSES = ("Analyse", "Remove", "Restore", "DeployDecoy", "BlockTrafficZone", "AllowTrafficZone")
+
+
+def class_candidates(mask, actions, key):
+    """int32[5, 1 + 6]: each agent's own action, then one action of each class of ``CANDIDATE_CLASSES``
+    drawn uniformly among its valid ones (``mask``: bool[5, 242]); its own action where it has none."""
+    import jax
+    import jax.numpy as jnp
+
+    from acdzero_jax.envs.cc4 import actions as A
+    from acdzero_jax.envs.cc4 import constants as C
+
+    verbs = jnp.asarray([C.BLUE_VERB_NAMES.index(v) for v in CANDIDATE_CLASSES])
+    of_class = (jnp.asarray(A.ACTION_VERB)[:, None, :] == verbs[None, :, None]) & mask[:, None, :]  # [5, 6, 242]
+    u = jax.random.uniform(key, of_class.shape)
+    pick = jnp.argmax(jnp.where(of_class, u, -1.0), axis=-1).astype(actions.dtype)  # uniform among the valid ones
+    drawn = jnp.where(of_class.any(-1), pick, actions[:, None])
+    return jnp.concatenate([actions[:, None], drawn], axis=1)
+
+
 def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps: int, keys: tuple[str, str],
           labels: tuple[str, str], report: dict) -> int:
     """Whole episodes in which, from step ``look_from`` on, every idle agent takes the candidate
@@ -266,8 +339,11 @@ def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps
     T, N, C_, M = env.config.episode_length, args.play, args.candidates, args.rollouts
     to_flat, sleep = jnp.asarray(G.GRAPH_TO_FLAT), jnp.asarray(SLEEP_INDEX)
 
-    def candidates(p, obs, actions):
-        """int32[5, C + 1]: each agent's own action, then the actor's top C (flat indices)."""
+    def candidates(p, obs, actions, key):
+        """int32[5, C + 1]: each agent's own action, then the actor's top C (flat indices), or with
+        ``--candidates-from classes`` one valid action of each class drawn uniformly (``key``)."""
+        if getattr(args, "candidates_from", "actor") == "classes":
+            return class_candidates(obs.action_mask, actions, key)
         if not C_:
             return actions[:, None]
         d = agents.decide(p, jax.tree.map(lambda x: x[None], obs), jax.random.key(0), search=False, train=True)
@@ -283,7 +359,8 @@ def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps
         actions, messages = own(p, ts.observation, k_act)
 
         def look_ahead():
-            cands = candidates(p, ts.observation, actions)
+            # the class draws' own key (fold_in): the rollouts' keys stay those of earlier reports
+            cands = candidates(p, ts.observation, actions, jax.random.fold_in(k_look, 1 << 20))
             rollout_keys = jax.random.split(k_look, M)
             q = jax.vmap(lambda g, cs: jax.vmap(lambda c: jax.vmap(
                 lambda k: value(p, state, ts, actions, messages, g, c, t, k))(rollout_keys))(cs))(
@@ -299,6 +376,8 @@ def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps
 
     k_reset, k_run = jax.random.split(jax.random.key(args.seed))
     resets, runs = jax.random.split(k_reset, N), jax.random.split(k_run, (N, T))
+    lo, hi = args.episode_range or (0, N)  # a part of the N episodes (the same keys as in one run of all N)
+    resets, runs, N = resets[lo:hi], runs[lo:hi], hi - lo
     t0 = time.time()
     state, ts = jax.vmap(env.reset)(resets)
     _, _, own_rewards = jax.jit(jax.vmap(lambda s, t, k: play(env, lambda o, kk: own(params, o, kk), s, t, k)))(
@@ -321,6 +400,7 @@ def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps
 
     report = {
         **report, "checkpoint": args.checkpoint, "seed": args.seed, "episodes": N, "candidates": C_, "rollouts": M,
+        "episode_range": [lo, hi],
         "lookahead": stat(scores), keys[0]: stat(own_scores), "gain": stat(scores - own_scores),
         "changed_frac": changed / max(decisions, 1), "decisions": decisions,
         "scores": scores.tolist(), keys[1]: own_scores.tolist(),
@@ -370,6 +450,8 @@ def play_by_lookahead(args, agents, params, info, argv) -> int:
                                search=False, train=True).value[0, agent]
         return (rewards * discount).sum() + gamma ** H * jnp.where(ts2.last(), 0.0, critic / scale)
 
+    if args.episode_range:
+        N = args.episode_range[1] - args.episode_range[0]
     env_steps = N * T * (1 + C.N_BLUE * (C_ + 1) * M * H) + N * T
     return _play(args, agents, params, argv, env, actor, branch, 0, env_steps, ("actor", "actor_scores"),
                  ("look-ahead play", "the actor"),
@@ -410,10 +492,15 @@ def play_over_base(args, agents, params, info, argv) -> int:
 
         return jax.lax.fori_loop(t + 1, T, body, (state, ts, total, ts.last()))[2]
 
-    env_steps = 2 * N * T + sum(N * C.N_BLUE * (C_ + 1) * M * (T - t) for t in range(S, T))
+    n_cands = 1 + (len(CANDIDATE_CLASSES) if args.candidates_from == "classes" else C_)
+    if args.episode_range:
+        N = args.episode_range[1] - args.episode_range[0]
+    env_steps = 2 * N * T + sum(N * C.N_BLUE * n_cands * M * (T - t) for t in range(S, T))
     return _play(args, agents, params, argv, env, lambda p, obs, key: base(obs, key), to_end, S, env_steps,
                  ("base_score", "base_scores"), (f"{args.base} improved by rollouts to the end", args.base),
-                 {"algo": info.get("algo"), "mode": "play_over_base", "base": args.base, "from_step": S})
+                 {"algo": info.get("algo"), "mode": "play_over_base", "base": args.base, "from_step": S,
+                  "candidates_from": args.candidates_from,
+                  "candidate_classes": list(CANDIDATE_CLASSES) if args.candidates_from == "classes" else None})
 
 if __name__ == "__main__":
     sys.exit(main())

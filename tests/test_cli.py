@@ -488,3 +488,52 @@ def test_oracle_play_over_a_base_policy(tmp_path, trained_baseline):
     for bad in (["--base", "sleep"], ["--play", "1", "--base", "nope"], ["--play", "1", "--from-step", "3"]):
         with pytest.raises(SystemExit):
             oracle_bound.parse_args(["--checkpoint", run, "--out", str(out), *bad])
+
+
+def test_oracle_play_over_a_base_with_a_candidate_of_every_class(tmp_path):
+    """``--candidates-from classes``: at each decision, one valid action of every class (Analyse,
+    Remove, Restore, DeployDecoy, Block, Allow) beside the base's own; no checkpoint involved."""
+    import jax
+    import jax.numpy as jnp
+
+    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.envs.cc4 import actions as A
+    from acdzero_jax.envs.cc4 import constants as C
+    from experiments import oracle_bound
+
+    _, ts = CC4Env().reset(jax.random.key(0))
+    mask = ts.observation.action_mask
+    own = jnp.asarray(A.SLEEP_INDEX)
+    cands = np.asarray(oracle_bound.class_candidates(mask, own, jax.random.key(1)))
+    assert cands.shape == (5, 1 + len(oracle_bound.CANDIDATE_CLASSES)) and (cands[:, 0] == A.SLEEP_INDEX).all()
+    verbs = [[C.BLUE_VERB_NAMES[A.ACTION_VERB[i, c]] for c in cands[i, 1:]] for i in range(5)]
+    assert all(v == list(oracle_bound.CANDIDATE_CLASSES) for v in verbs)
+    assert np.asarray(mask)[np.arange(5)[:, None], cands].all()
+    out = tmp_path / "classes.json"
+    assert oracle_bound.main(["--play", "2", "--base", "alert_triage", "--candidates-from", "classes", "--rollouts", "1",
+                              "--from-step", "495", "--out", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert rep["candidates_from"] == "classes" and rep["checkpoint"] is None and rep["decisions"] > 0
+    assert rep["cost"]["env_steps"] == 2 * 2 * 499 + 2 * 5 * 7 * sum(499 - t for t in range(495, 499))
+    with pytest.raises(SystemExit):
+        oracle_bound.parse_args(["--play", "1", "--out", str(out)])  # the actor's candidates need a checkpoint
+
+
+def test_oracle_play_in_parts_merges_to_the_whole(tmp_path):
+    """``--episode-range``: a part plays its episodes of the N with the keys of the whole run, so the
+    parts merged (``--merge``) are the whole study, episode for episode."""
+    from experiments import oracle_bound
+
+    common = ["--play", "3", "--base", "alert_triage", "--candidates-from", "classes", "--rollouts", "1",
+              "--from-step", "497"]
+    whole, a, b, merged = (tmp_path / f"{n}.json" for n in ("whole", "a", "b", "merged"))
+    assert oracle_bound.main(common + ["--out", str(whole)]) == 0
+    assert oracle_bound.main(common + ["--episode-range", "0", "2", "--out", str(a)]) == 0
+    assert oracle_bound.main(common + ["--episode-range", "2", "3", "--out", str(b)]) == 0
+    assert oracle_bound.main(["--merge", str(b), str(a), "--out", str(merged)]) == 0
+    w, m = json.loads(whole.read_text()), json.loads(merged.read_text())
+    assert m["scores"] == w["scores"] and m["base_scores"] == w["base_scores"] and m["episodes"] == 3
+    assert m["cost"]["env_steps"] == w["cost"]["env_steps"] and m["gain"]["mean"] == pytest.approx(w["gain"]["mean"])
+    with pytest.raises(SystemExit):
+        oracle_bound.parse_args(["--play", "2", "--base", "alert_triage", "--candidates-from", "classes",
+                                 "--episode-range", "1", "3", "--out", str(a)])

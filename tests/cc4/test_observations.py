@@ -243,7 +243,7 @@ def test_graph_version_3_adds_the_analyse_recency_and_version_2_is_still_built()
     h = int(slots[np.asarray(obs.host_exists)[np.maximum(slots, 0)] & (slots >= 0)][4])
     node = int(np.where(slots == h)[0][0])
     o = obs.replace(t=jnp.int32(101), last_analysed=obs.last_analysed.at[h].set(50), analysed=obs.analysed.at[h].set(True))
-    v3, v2 = G.agent_graph(o, 2), G.agent_graph(o, 2, version=2)
+    v3, v2 = G.agent_graph(o, 2, version=3), G.agent_graph(o, 2, version=2)
     np.testing.assert_allclose(float(v3.nodes["x"][node, 9]), 1.0 - 50.0 / G.ANALYSE_AGE, rtol=1e-6)
     assert float(jnp.abs(v3.nodes["x"][:G.N_HOST, 9]).sum()) == pytest.approx(1.0 - 50.0 / G.ANALYSE_AGE)
     assert not np.asarray(v2.nodes["x"][:G.N_HOST, 9]).any()  # version 2: the tenth host feature is zero
@@ -254,3 +254,29 @@ def test_graph_version_3_adds_the_analyse_recency_and_version_2_is_still_built()
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="version 7"):
         G.agent_graph(o, 2, version=7)
+
+
+def test_graph_version_4_marks_a_found_cmd_file_removed_since_its_analyse():
+    """Version 4: a cmd.sh File node's second feature is 1 once a Remove ran on the host after the
+    Analyse that found the file (alert_triage's Remove rule), 0 before; version 3 never sets it."""
+    from acdzero_jax.envs.cc4 import CC4Env
+
+    _, ts = CC4Env().reset(jax.random.key(0))
+    obs = ts.observation
+    slots = G.AGENT_SLOTS[1]
+    h = int(slots[np.asarray(obs.host_exists)[np.maximum(slots, 0)] & (slots >= 0)][3])
+    found = obs.replace(t=jnp.int32(60), found_cmd=obs.found_cmd.at[h].set(True),
+                        analysed=obs.analysed.at[h].set(True), last_analysed=obs.last_analysed.at[h].set(40))
+    file_node = G.N_HOST + G.N_SUBNET + G.N_PORT + 2 * int(np.where(slots == h)[0][0])  # its cmd.sh node
+
+    def feature(o, version):
+        g = G.agent_graph(o, 1, version=version)
+        assert bool(g.nodes["mask"][file_node]) and float(g.nodes["x"][file_node, 0]) == pytest.approx(0.9)
+        return float(g.nodes["x"][file_node, 1])
+
+    before = found.replace(last_removed=found.last_removed.at[h].set(30))  # a Remove before that Analyse
+    after = found.replace(last_removed=found.last_removed.at[h].set(45))
+    assert (feature(found, 4), feature(before, 4), feature(after, 4)) == (0.0, 0.0, 1.0)
+    assert feature(after, 3) == 0.0
+    g4, g3 = G.agent_graph(after, 1, version=4), G.agent_graph(after, 1, version=3)
+    np.testing.assert_array_equal(np.asarray(g4.nodes["x"].at[file_node, 1].set(0.0)), np.asarray(g3.nodes["x"]))

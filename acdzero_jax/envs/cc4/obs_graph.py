@@ -89,8 +89,10 @@ from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.state import BlueObservation
 
-OBS_VERSION = 3  # bump when a feature changes; checkpoints record it (checkpoint.py)
-OBS_VERSIONS = (2, 3)  # the versions ``agent_graph`` builds (a network reads the one it was trained on)
+OBS_VERSION = 4  # bump when a feature changes; checkpoints record it (checkpoint.py)
+OBS_VERSIONS = (2, 3, 4)  # the versions ``agent_graph`` builds (a network reads the one it was trained on)
+# version 4: a cmd.sh File node's second feature says the agents Removed on its host since the Analyse
+# that found it (``obs.last_removed >= obs.last_analysed``), what alert_triage's Remove rule reads
 ANALYSE_AGE = 250.0  # steps over which the Analyse recency falls from 1 to 0 (version 3)
 
 # --------------------------------------------------------------------------------------------
@@ -316,6 +318,9 @@ def agent_graph(obs: BlueObservation, agent, version: int = OBS_VERSION) -> jrap
 
     files = hosts(jnp.stack([obs.found_cmd, obs.found_esc], -1)) & exists[:, None]  # [48, 2]
     file_x = jnp.broadcast_to(jnp.asarray([0.9] + [0.0] * (N_FEATURES - 1), DTYPE), files.shape + (N_FEATURES,))
+    if version >= 4:  # the shell behind cmd.sh was Removed after the Analyse that found the file
+        removed = (hosts(obs.last_removed) >= 0) & (hosts(obs.last_removed) >= hosts(obs.last_analysed))
+        file_x = file_x.at[:, 0, 1].set(f32(removed))
 
     owner = jnp.asarray(_OWNER)
     from_other = (owner >= 0) & (owner != agent)  # [9]
