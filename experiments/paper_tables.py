@@ -349,7 +349,8 @@ def retyped(cmd: str, saved_train: dict) -> str:
     """A lever's training command as it must be typed today: where the preset's name has moved
     since the run (``config.PRESET_RENAMES``) and the command as typed no longer trains the
     configuration the run saved, the preset is written under its new name when that, with the
-    command's ``--ablate`` and ``--set`` flags, gives exactly that configuration."""
+    command's ``--ablate`` and ``--set`` flags, gives exactly that configuration (at the observation
+    version the run read, which the table's own column gives)."""
     from acdzero_jax.config import PRESET_RENAMES, TRAIN_PRESETS, apply_overrides, from_dict, to_dict
 
     words = cmd.split()
@@ -359,6 +360,9 @@ def retyped(cmd: str, saved_train: dict) -> str:
     if i >= len(words) or words[i] not in PRESET_RENAMES:
         return cmd
     sets = [words[j + 1] for j, w in enumerate(words[:-1]) if w == "--set"]
+    saved_obs = (saved_train.get("net") or {}).get("obs_version")
+    if saved_obs is not None:  # the table's "obs version" column says which one the run read
+        sets = sets + [f"net.obs_version={saved_obs}"]
 
     def makes_the_run(preset):
         cfg = TRAIN_PRESETS[preset]

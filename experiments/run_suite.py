@@ -104,16 +104,21 @@ _TABLE_JOBS = {
 }
 
 
+# the tables' runs read graph observation version 3 (obs_graph; version 4 came after them): pinned, so
+# that the suite's commands still train the configurations its tables report
+TABLE_OBS = ("--set", "net.obs_version=3")
+
+
 def _table_job(name, seed):
     every = "50" if "muzero" in name else "150"  # pUCT updates are ~3x slower: as many snapshots in the hour
-    return Job(("--preset", "strong", *_TABLE_JOBS[name], "--seed", str(seed), "--snapshot-every", every,
+    return Job(("--preset", "strong", *_TABLE_JOBS[name], *TABLE_OBS, "--seed", str(seed), "--snapshot-every", every,
                 "--validate", "20", "--max-minutes", str(WITHIN_MINUTES)))
 
 
 def _recipe_seed(s):
     """The recipe's seed ``s``, trained before the plan (lever e, results/levers): selected within the hour."""
-    return Job(("--preset", "strong", "--seed", str(s), "--snapshot-every", "150", "--validate", "20"), search=True,
-               source=f"results/levers/teacher_alerted_floor25-s{s}")
+    return Job(("--preset", "strong", *TABLE_OBS, "--seed", str(s), "--snapshot-every", "150", "--validate", "20"),
+               search=True, source=f"results/levers/teacher_alerted_floor25-s{s}")
 
 
 # the recipe's seeds (selection and evaluation only: no training), then seed 0 of every job, then 1, then 2

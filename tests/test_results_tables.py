@@ -182,11 +182,14 @@ def test_the_committed_runs_were_trained_by_the_suites_commands():
         if not cfg.exists():
             continue
         saved = json.loads(cfg.read_text())
-        if job.source:
+        if job.source:  # the job's command today trains the run's configuration
             today = to_dict(cc4_train.build_config(cc4_train.parse_args(list(job.train) + ["--out", "x"])).resolved())
             assert today == saved["train"], name
-        else:
-            assert args_of(saved["command"]) == list(job.train), name
+        else:  # the command that ran, but for the observation version pinned since (the version it read)
+            assert saved["train"]["net"]["obs_version"] == int(run_suite.TABLE_OBS[1].split("=")[1]), name
+            words = list(job.train)
+            i = next(j for j in range(len(words)) if tuple(words[j:j + 2]) == run_suite.TABLE_OBS)
+            assert args_of(saved["command"]) == words[:i] + words[i + 2:], name
         checked += 1
     assert checked >= 4  # ppo_flat-s0 and the recipe's three seeds at least
 

@@ -108,5 +108,7 @@ def test_a_policy_made_for_another_observation_is_refused(tmp_path):
     ckpt.save_policy(tmp_path, params, {**info, **ckpt.obs_version(cfg.net)})
     load_act(tmp_path)  # the current observation loads
     ckpt.save_policy(tmp_path, params, info)  # no obs_version: made before it existed (version 1)
-    with pytest.raises(ckpt.CheckpointError, match="graph observation version 1.*reads version 3"):
+    from acdzero_jax.envs.cc4 import obs_graph as G
+
+    with pytest.raises(ckpt.CheckpointError, match=f"graph observation version 1.*reads version {G.OBS_VERSION}"):
         load_act(tmp_path)
