@@ -188,8 +188,10 @@ class MLP(nn.Module):
 # ---------------------------------------------------------------------------------------------
 # Representations
 # ---------------------------------------------------------------------------------------------
-def typed_inputs(graph):
+def typed_inputs(graph, file_features: bool = False):
     """Per-host and per-subnet input features, with ports and files pooled into their host.
+    ``file_features`` (networks reading graph observation version >= 4) adds each file node's second
+    feature (cmd.sh: a Remove ran since the Analyse that found it) beside its presence.
 
     The builder puts each host's 6 port nodes and 2 file nodes in consecutive node slots (the
     port->host / file->host edges of ``obs_graph`` connect exactly those), so summing the port
@@ -207,6 +209,8 @@ def typed_inputs(graph):
     pm = mask[L.port0:L.file0].reshape(L.n_host, G.PORTS_PER_HOST, 1)
     ports = jnp.concatenate([pm, x[L.port0:L.file0, :4].reshape(L.n_host, G.PORTS_PER_HOST, 4) * pm], -1)
     files = mask[L.file0:].reshape(L.n_host, G.FILES_PER_HOST)
+    if file_features:
+        files = jnp.concatenate([files, x[L.file0:, 1].reshape(L.n_host, G.FILES_PER_HOST) * files], -1)
     host_in = jnp.concatenate([host_kind, host_x, ports.reshape(L.n_host, -1), files], -1)
     sub_x = x[L.subnet0:L.port0]
     subnet_in = jnp.concatenate([jax.nn.one_hot(kind[L.subnet0:L.port0], G.N_SUBNET), sub_x], -1)
@@ -255,7 +259,7 @@ class HierarchicalGNN(nn.Module):
     def __call__(self, graph) -> Root:
         H, cfg, L = self.cfg.hidden, self.cfg, G.layout_of(graph)
         host_mask = graph.nodes["mask"][: L.n_host]
-        host_in, subnet_in = typed_inputs(graph)
+        host_in, subnet_in = typed_inputs(graph, cfg.obs_version >= 4)
         # Stage 1 (intra-entity): each host with its pooled ports and files.
         hosts = MLP((H, H), activate_last=True)(host_in)  # absent hosts are masked by every pooling below
         # Stage 2 (inter-subnet): hosts pooled (mean and max) into their subnet ...
@@ -295,7 +299,7 @@ class PlainGCN(nn.Module):
     def __call__(self, graph) -> Root:
         H, cfg, L = self.cfg.hidden, self.cfg, G.layout_of(graph)
         host_mask = graph.nodes["mask"][: L.n_host]
-        host_in, subnet_in = typed_inputs(graph)
+        host_in, subnet_in = typed_inputs(graph, cfg.obs_version >= 4)
         x = jnp.concatenate([nn.Dense(H)(host_in) * host_mask[:, None], nn.Dense(H)(subnet_in)], 0)  # [hosts + 9, H]
         lo, hi = L.edge_ranges["host->subnet"][0], L.edge_ranges["subnet-subnet"][1]
         snd, rcv = graph.senders[lo:hi], graph.receivers[lo:hi]

@@ -195,3 +195,17 @@ def test_init_program_has_no_lapack_custom_calls(rep):
     # LAPACK kernels (e.g. the QR of an orthogonal init) can deadlock XLA:CPU's 2-thread pool
     nets = make_networks(dataclasses.replace(NETWORK_PRESETS["smoke"], representation=rep))
     assert "custom_call" not in jax.jit(nets.init).lower(jax.random.key(0)).as_text()
+
+
+def test_a_version_4_network_reads_the_remove_bit_of_a_file_node_and_a_version_3_one_does_not():
+    """Graph observation version 4's cmd.sh bit (a Remove since its Analyse) reaches the host inputs
+    of networks made for version 4 only; version 3 networks keep their input layout."""
+    slot = int(C.SERVER0_SLOT[C.ADM]) + 1
+    found = OBS.replace(t=jnp.int32(60), found_cmd=OBS.found_cmd.at[slot].set(True),
+                        analysed=OBS.analysed.at[slot].set(True), last_analysed=OBS.last_analysed.at[slot].set(40))
+    removed = found.replace(last_removed=found.last_removed.at[slot].set(45))
+    g_found, g_removed = (jax.tree.map(lambda x: x[4], G.graph_observation(o, 4)) for o in (found, removed))
+    a, b = typed_inputs(g_found, True)[0], typed_inputs(g_removed, True)[0]
+    assert float(jnp.abs(a - b).sum()) == 1.0  # exactly the one bit
+    np.testing.assert_array_equal(np.asarray(typed_inputs(g_found)[0]), np.asarray(typed_inputs(g_removed)[0]))
+    assert typed_inputs(g_found, True)[0].shape[1] == typed_inputs(g_found)[0].shape[1] + G.FILES_PER_HOST
