@@ -16,7 +16,9 @@ the actor is evaluated by the official protocol on ``--val-seed`` (50 episodes) 
 the actor's distribution as its file samples, with its GRU state carried over the episode. Writes
 ``OUT/config.json`` (the config as run, the file, its git commit where it has one), ``OUT/params.msgpack``
 (the actor's parameters), ``OUT/eval_val<seed>.json`` and ``OUT/eval.json`` (``cc4_eval``-like
-reports: ``scores`` per episode) and the training throughput.
+reports: ``scores`` per episode and the interpretable metrics) and the training throughput.
+``--evaluate-only`` evaluates the actor saved in ``--out`` again (its file and config as trained),
+rewriting only the two reports.
 """
 from __future__ import annotations
 
@@ -100,14 +102,18 @@ def _actor(module, train_state_tree, config):
     return actor.params, actor.apply_fn, hidden, module.ScannedRNN.initialize_carry
 
 
-def evaluate(module, params, apply_fn, hidden, init_carry, seed: int, episodes: int, batch: int = 50) -> list[float]:
-    """Official scores of ``episodes`` episodes with ``cc4_eval``'s keys (rollout.run_episodes_chunked)."""
+def evaluate(module, params, apply_fn, hidden, init_carry, seed: int, episodes: int, batch: int = 50) -> dict:
+    """``cc4_eval``-like report of ``episodes`` episodes with ``cc4_eval``'s keys
+    (rollout.run_episodes_chunked): the official scores and the interpretable metrics."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     from acdzero_jax.envs.cc4 import CC4Config
+    from acdzero_jax.envs.cc4 import constants as C
     from acdzero_jax.envs.cc4.jaxmarl_env import AGENTS, CC4MultiAgentEnv
     from acdzero_jax.envs.cc4.scoring import episode_score
+    from acdzero_jax.evaluation.protocol import collect_for_metrics, metrics_from, score_stats
 
     env = CC4MultiAgentEnv(CC4Config())
     T = env.config.episode_length
@@ -123,19 +129,45 @@ def evaluate(module, params, apply_fn, hidden, init_carry, seed: int, episodes: 
             x = jnp.stack([obs[a] for a in AGENTS])
             out = apply_fn(params, h, (x[None], jnp.zeros((1, len(AGENTS)), bool)))
             h, pi = out[0], out[1]
-            act = pi.sample(seed=k_pol)[0]
-            obs, state, reward, _, _ = env.step_env(k_env, state, {a: act[i] for i, a in enumerate(AGENTS)})
-            return (obs, state, h), reward[AGENTS[0]]
+            act = {a: pi.sample(seed=k_pol)[0][i] for i, a in enumerate(AGENTS)}
+            # the same step through the simulator itself, for its per-step record (the metrics)
+            executed, _ = env.executed_actions(state, act)
+            _, ts = env.env.step(state.env_state, executed, jnp.zeros((C.N_BLUE, C.MESSAGE_BITS), bool), k_env)
+            obs, state, reward, _, _ = env.step_env(k_env, state, act)
+            return (obs, state, h), (reward[AGENTS[0]], collect_for_metrics(ts))
 
-        _, rewards = jax.lax.scan(step, (obs, state, h), jax.random.split(k_run, T))
-        return episode_score(rewards, env.config.steps - 2)
+        _, (rewards, collected) = jax.lax.scan(step, (obs, state, h), jax.random.split(k_run, T))
+        return episode_score(rewards, env.config.steps - 2), collected
 
     run = jax.jit(jax.vmap(episode))
-    keys, scores = [], []
+    scores, parts = [], []
     for k in jax.random.split(jax.random.key(seed), (episodes + batch - 1) // batch):
-        keys = jax.random.split(k, min(batch, episodes - len(scores)))
-        scores += [float(s) for s in run(keys)]
-    return scores
+        s, col = jax.device_get(run(jax.random.split(k, min(batch, episodes - len(scores)))))
+        scores += [float(x) for x in s]
+        parts.append(col)
+    collected = {key: np.concatenate([c[key] for c in parts]) for key in parts[0]}
+    return {**score_stats(scores), "metrics": metrics_from(collected)}
+
+
+def trained_actor(module, config, params_file: Path):
+    """``(params, apply_fn, hidden, init_carry)`` of a saved actor: the file's own network, built by
+    its ``make_train`` for one update (the shapes), with the saved parameters."""
+    import jax
+    from flax import serialization
+
+    tiny = dict(config, TOTAL_TIMESTEPS=int(config["NUM_STEPS"]) * int(config["NUM_ENVS"]))
+    outs = jax.jit(module.make_train(tiny))(jax.random.PRNGKey(0))
+    params, apply_fn, hidden, init_carry = _actor(module, outs["runner_state"], tiny)
+    return serialization.from_bytes(params, params_file.read_bytes()), apply_fn, hidden, init_carry
+
+
+def write_reports(module, actor, a, env_steps: int, command: str, out: Path):
+    for seed, n, name in ((a.val_seed, a.val_episodes, f"eval_val{a.val_seed}.json"), (a.eval_seed, a.episodes, "eval.json")):
+        report = evaluate(module, *actor, seed, n)
+        report.update({"env": "jax", "seed": seed, "red": "fsm", "source": f"jaxmarl:{Path(a.file).stem}",
+                       "env_steps": env_steps, "command": command})
+        (out / name).write_text(json.dumps(report, indent=1))
+        print(f"seed {seed}: {report['score_mean']:.1f} +- {report['score_se']:.1f} (n={n}) -> {out / name}", flush=True)
 
 
 def main(argv=None):
@@ -149,6 +181,8 @@ def main(argv=None):
     p.add_argument("--eval-seed", type=int, default=12345)
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--out", required=True)
+    p.add_argument("--evaluate-only", action="store_true",
+                   help="no training: evaluate the actor saved in --out (its params.msgpack and config.json) again")
     a = p.parse_args(argv)
     try:
         config = load_config(a.config, a.set)
@@ -159,13 +193,23 @@ def main(argv=None):
     import jax
     from flax import serialization
 
-    from acdzero_jax.evaluation.protocol import score_stats
     from acdzero_jax.runtime import enable_compilation_cache
 
     enable_compilation_cache()
     register_cc4()
     config["SEED"] = a.seed
     out = Path(a.out)
+    if a.evaluate_only:
+        if not (out / "params.msgpack").exists() or not (out / "config.json").exists():
+            print(f"error: --evaluate-only: {out} holds no trained actor (params.msgpack, config.json)", file=sys.stderr)
+            return 2
+        saved = json.loads((out / "config.json").read_text())
+        config = dict(saved["config"])
+        actor = trained_actor(module, config, out / "params.msgpack")
+        command = saved["command"]  # the reports stay those of the run; re-evaluated by this code
+        print(f"evaluating the actor of {out} (trained by: {command})", flush=True)
+        write_reports(module, actor, a, int(saved["env_steps"]), command, out)
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     commit = subprocess.run(["git", "-C", str(Path(a.file).parent), "rev-parse", "HEAD"], capture_output=True,
                             text=True).stdout.strip() or None
@@ -185,13 +229,7 @@ def main(argv=None):
                                                                   if isinstance(v, (int, float, str, bool, dict, list))},
         "seed": a.seed, "env_steps": env_steps, "train_wall_seconds": wall, "env_steps_per_s": env_steps / wall,
         "command": command}, indent=1))
-    for seed, n, name in ((a.val_seed, a.val_episodes, f"eval_val{a.val_seed}.json"), (a.eval_seed, a.episodes, "eval.json")):
-        scores = evaluate(module, params, apply_fn, hidden, init_carry, seed, n)
-        report = score_stats(scores)
-        report.update({"env": "jax", "seed": seed, "red": "fsm", "scores": scores, "source": f"jaxmarl:{Path(a.file).stem}",
-                       "env_steps": env_steps, "command": command})
-        (out / name).write_text(json.dumps(report, indent=1))
-        print(f"seed {seed}: {report['score_mean']:.1f} +- {report['score_se']:.1f} (n={n}) -> {out / name}", flush=True)
+    write_reports(module, (params, apply_fn, hidden, init_carry), a, env_steps, command, out)
     return 0
 
 

@@ -301,20 +301,46 @@ def main(argv=None):
 CANDIDATE_CLASSES = ("Analyse", "Remove", "Restore", "DeployDecoy", "BlockTrafficZone", "AllowTrafficZone")
 
 
+def rollout_to_end(env, base):
+    """``to_end(state, ts, actions, messages, agent, forced, t, key)``: the scored return (the
+    official score's rewards from step ``t`` on) of step ``t`` played with ``agent``'s action
+    ``forced`` (the other agents' ``actions``), then ``base(obs, key) -> (actions, messages)`` for
+    every agent to the episode's end: the true value of a candidate action, for one rollout key."""
+    import jax
+    import jax.numpy as jnp
+
+    from acdzero_jax.envs.cc4 import constants as C
+
+    T = env.config.episode_length
+
+    def to_end(state, ts, actions, messages, agent, forced, t, key):
+        k_first, k_rest = jax.random.split(key)
+        state, ts = env.step(state, actions.at[agent].set(forced), messages, k_first)
+        total = jnp.where(t < C.SCORED_STEPS, ts.reward, 0.0)
+
+        def body(i, carry):
+            state, ts, total, done = carry
+            k_act, k_env = jax.random.split(jax.random.fold_in(k_rest, i))
+            a, m = base(ts.observation, k_act)
+            state, ts = env.step(state, a, m, k_env)
+            total = total + jnp.where(done | (i >= C.SCORED_STEPS), 0.0, ts.reward)
+            return state, ts, total, done | ts.last()
+
+        return jax.lax.fori_loop(t + 1, T, body, (state, ts, total, ts.last()))[2]
+
+    return to_end
+
+
 def class_candidates(mask, actions, key):
     """int32[5, 1 + 6]: each agent's own action, then one action of each class of ``CANDIDATE_CLASSES``
     drawn uniformly among its valid ones (``mask``: bool[5, 242]); its own action where it has none."""
-    import jax
     import jax.numpy as jnp
 
     from acdzero_jax.envs.cc4 import actions as A
     from acdzero_jax.envs.cc4 import constants as C
 
-    verbs = jnp.asarray([C.BLUE_VERB_NAMES.index(v) for v in CANDIDATE_CLASSES])
-    of_class = (jnp.asarray(A.ACTION_VERB)[:, None, :] == verbs[None, :, None]) & mask[:, None, :]  # [5, 6, 242]
-    u = jax.random.uniform(key, of_class.shape)
-    pick = jnp.argmax(jnp.where(of_class, u, -1.0), axis=-1).astype(actions.dtype)  # uniform among the valid ones
-    drawn = jnp.where(of_class.any(-1), pick, actions[:, None])
+    pick, has = A.one_of_each_verb(mask, [C.BLUE_VERB_NAMES.index(v) for v in CANDIDATE_CLASSES], key)
+    drawn = jnp.where(has, pick.astype(actions.dtype), actions[:, None])
     return jnp.concatenate([actions[:, None], drawn], axis=1)
 
 
@@ -473,24 +499,11 @@ def play_over_base(args, agents, params, info, argv) -> int:
     env = CC4Env()
     base = policy_from_reference(get_policy(args.base))
     T, N, C_, M, S = env.config.episode_length, args.play, args.candidates, args.rollouts, args.from_step
+    rollout = rollout_to_end(env, base)
 
     def to_end(p, state, ts, actions, messages, agent, forced, t, key):
-        """Scored return of step ``t`` with ``agent``'s action ``forced`` (the others' ``actions``),
-        then the base for every agent to the episode's end."""
         del p
-        k_first, k_rest = jax.random.split(key)
-        state, ts = env.step(state, actions.at[agent].set(forced), messages, k_first)
-        total = jnp.where(t < C.SCORED_STEPS, ts.reward, 0.0)
-
-        def body(i, carry):
-            state, ts, total, done = carry
-            k_act, k_env = jax.random.split(jax.random.fold_in(k_rest, i))
-            a, m = base(ts.observation, k_act)
-            state, ts = env.step(state, a, m, k_env)
-            total = total + jnp.where(done | (i >= C.SCORED_STEPS), 0.0, ts.reward)
-            return state, ts, total, done | ts.last()
-
-        return jax.lax.fori_loop(t + 1, T, body, (state, ts, total, ts.last()))[2]
+        return rollout(state, ts, actions, messages, agent, forced, t, key)
 
     n_cands = 1 + (len(CANDIDATE_CLASSES) if args.candidates_from == "classes" else C_)
     if args.episode_range:

@@ -64,7 +64,12 @@ ABLATION_ROWS = [
 # The paper's tables at the recipe's budget (results/tables/PLAN.md; experiments.run_suite --suite tables)
 RECIPE_MAIN_ROWS = [("dqn_flat", "eval.json", "DQN (flat)"), ("ppo_flat", "eval.json", "PPO (flat)"),
                     ("gcn_ppo", "eval.json", "GCN (graph PPO)"), ("acdzero", "eval.json", "ACDZero (distilled actor)"),
-                    ("acdzero", "eval_search.json", "ACDZero (+ Gumbel search at deployment)")]
+                    ("acdzero", "eval_search.json", "ACDZero (+ Gumbel search at deployment)"),
+                    ("jaxmarl_ippo", "eval.json", "IPPO (JaxMARL): its own `ippo_rnn.py`, unmodified, flat observations"),
+                    ("jaxmarl_mappo", "eval.json", "MAPPO (JaxMARL): its own `mappo_rnn.py`, unmodified, flat observations")]
+# JaxMARL's baselines (experiments.jaxmarl_baseline; results/jaxmarl/PLAN.md): JAXMARL/<file>-s<seed>/
+_JAXMARL_RUN = re.compile(r"^(?P<file>ippo|mappo)-s(?P<seed>\d+)$")
+KEEP_LABEL = "KEEP, published weights: its own code on the original CybORG (official loop, 100 ep.)"
 RECIPE_ABLATION_ROWS = [("acdzero", "eval.json", "full agent (Gumbel search, the recipe)"),
                         ("acdzero-no_mcts", "eval.json", "w/o MCTS"),
                         ("acdzero-no_distill", "eval.json", "w/o distillation"),
@@ -99,6 +104,29 @@ def collect(runs: Path) -> dict:
     return found
 
 
+def collect_jaxmarl(folder: Path) -> dict:
+    """``{("jaxmarl_<file>", "eval.json"): [(seed, eval_dict, run_dir), ...]}`` of JaxMARL's baseline runs
+    (their calibration runs, ``calib-*``, are not rows)."""
+    found: dict = {}
+    for d in sorted(p for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []:
+        m = _JAXMARL_RUN.match(d.name)
+        if m and (d / "eval.json").exists():
+            found.setdefault((f"jaxmarl_{m['file']}", "eval.json"), []).append(
+                (int(m["seed"]), json.loads((d / "eval.json").read_text()), d))
+    return found
+
+
+def _trained(run_dir: Path) -> dict:
+    """What a run folder says of its chosen policy's training: our runs' ``policy.json``; a JaxMARL
+    baseline's ``config.json`` (its final parameters: all of its env-steps and wall-clock)."""
+    if (run_dir / "policy.json").exists():
+        return json.loads((run_dir / "policy.json").read_text())
+    cfg = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").exists() else {}
+    if "train_wall_seconds" in cfg:
+        return {"env_steps": cfg.get("env_steps"), "train_seconds": cfg["train_wall_seconds"]}
+    return {}
+
+
 def summarise(entries, se: bool = False) -> dict:
     """One row: the mean over seeds of each seed's mean, +- the std over seeds (``se``: the standard
     error over seeds; with one seed, the std or standard error over its episodes)."""
@@ -112,9 +140,9 @@ def summarise(entries, se: bool = False) -> dict:
         spread, spread_kind = entries[0][1]["score_se"], "se over episodes"
     else:
         spread, spread_kind = entries[0][1]["score_std"], "std over episodes"
-    metrics = {k: sum(e["metrics"][k] for _, e, _ in entries) / n for k, _, _ in METRICS}
-    policies = [json.loads((d / "policy.json").read_text()) if (d / "policy.json").exists() else {}
-                for _, _, d in entries]
+    metrics = {k: sum(e["metrics"][k] for _, e, _ in entries) / n if all("metrics" in e for _, e, _ in entries)
+               else None for k, _, _ in METRICS}
+    policies = [_trained(d) for _, _, d in entries]
     return {"score": mean, "spread": spread, "spread_kind": spread_kind, "seeds": [s for s, _, _ in entries],
             "seed_means": means, "episodes": sum(e["episodes"] for _, e, _ in entries), "metrics": metrics,
             "train_env_steps": [q.get("env_steps") for q in policies],
@@ -180,9 +208,50 @@ def table(rows, found, paper: bool, reference: dict | None = None, recipe: bool 
             cells = [label, f"{s['score']:.1f} +- {s['spread']:.1f}", str(n), "/".join(f"{x:,}" for x in steps) or "?"]
         if paper:
             cells.append("" if p is None else (f"{p[0]:.2f}" + (f" +- {p[1]:.2f}" if p[1] else "")))
-        cells += [format(s["metrics"][k], fmt) for k, _, fmt in METRICS]
+        cells += ["-" if s["metrics"][k] is None else format(s["metrics"][k], fmt) for k, _, fmt in METRICS]
         lines.append("| " + " | ".join(cells) + " |")
         out.append({"group": group, "eval": f, "label": label, **s})
+    return "\n".join(lines), out
+
+
+def read_keep(path: Path) -> dict | None:
+    """KEEP's published weights on CybORG (``experiments.cyborg_official``'s summary.json), or None."""
+    if not path.exists():
+        return None
+    d = json.loads(path.read_text())
+    scores = d["scores"]
+    n = len(scores)
+    se = var(scores) ** 0.5 / n ** 0.5
+    return {"score": d["reward"]["mean"], "std": d["reward"]["stdev"], "se": se, "episodes": n,
+            "seed": d["parameters"]["seed"], "engine": "cyborg", "source": str(path), "command": d.get("command")}
+
+
+def keep_line(keep: dict, n_cols: int) -> str:
+    """KEEP's row of Table I: its CybORG score (+- the standard error over episodes) beside the paper's."""
+    cells = [KEEP_LABEL, f"{keep['score']:.1f} +- {keep['se']:.1f} (se over episodes; CybORG)", "published", "-", "-",
+             f"{PAPER['gcn_ppo'][0]:.2f} (the paper's GCN row)"] + ["-"] * len(METRICS)
+    assert len(cells) == n_cols
+    return "| " + " | ".join(cells) + " |"
+
+
+def keep_claims(keep: dict, ours: Path) -> tuple[str, list]:
+    """What KEEP's measured score does to the paper's ACDZero > GCN: the paper's GCN figure against
+    KEEP's own measurement, and our ACDZero against KEEP on the same engine (CybORG, seed 12345)."""
+    rows = [("KEEP measured = the paper's GCN row (-193.68)", keep["score"], PAPER["gcn_ppo"][0], keep["se"], "equal",
+             f"{keep['episodes']}, -")]
+    if ours.exists():
+        o = json.loads(ours.read_text())
+        rows.append((f"ACDZero (actor, `{ours.parent.name}`, CybORG) > KEEP (CybORG)", o["score_mean"], keep["score"],
+                     (o["score_se"] ** 2 + keep["se"] ** 2) ** 0.5, "greater", f"{o['episodes']}, {keep['episodes']}"))
+    lines = ["| claim | A | B | A - B | SE | A - B in SE | episodes (A, B) | holds here |", "|---|---|---|---|---|---|---|---|"]
+    out = []
+    for name, a, b, se, kind, eps in rows:
+        z = (a - b) / se
+        holds = (("yes: within 2 SE" if abs(z) < 2 else "no") if kind == "equal" else
+                 ("yes" if z >= 2 else ("no: reversed" if z <= -2 else "no: within 2 SE")))
+        rel = f" (KEEP's loss / ACDZero's - 1: {b / a - 1:+.0%}; the paper: +29%)" if kind == "greater" and a < 0 else ""
+        lines.append(f"| {name}{rel} | {a:.1f} | {b:.1f} | {a - b:+.1f} | {se:.1f} | {z:+.1f} | {eps} | {holds} |")
+        out.append({"claim": name, "a": a, "b": b, "diff": a - b, "se": se, "z": z, "holds": holds})
     return "\n".join(lines), out
 
 
@@ -435,11 +504,16 @@ def plot_curves(runs: Path, path: Path, groups: list[str]):
     plt.close(fig)
 
 
-def recipe_study(tables: Path, out: Path, reference: dict, reference_dir: Path) -> dict | None:
-    """Tables I and II at the recipe's budget, their claims and the time-to-score figure, into ``out``."""
+def recipe_study(tables: Path, out: Path, reference: dict, reference_dir: Path, jaxmarl: Path | None = None,
+                 keep: Path | None = None, keep_ours: Path | None = None) -> dict | None:
+    """Tables I and II at the recipe's budget, their claims and the time-to-score figure, into ``out``;
+    Table I also shows JaxMARL's baselines (``jaxmarl``) and KEEP's published weights on CybORG
+    (``keep``: its summary.json, against our actor's CybORG evaluation ``keep_ours``)."""
     found = collect(tables) if tables.is_dir() else {}
     if not found:
         return None
+    found.update(collect_jaxmarl(jaxmarl) if jaxmarl else {})
+    keep_result = read_keep(keep) if keep else None
     out.mkdir(parents=True, exist_ok=True)
     note = ("Rewards: mean over seeds of each seed's 100-episode mean (official protocol, eval seed 12345), +- the "
             "standard error over seeds (over episodes for a row with one seed, and for the reference policies, which "
@@ -454,8 +528,21 @@ def recipe_study(tables: Path, out: Path, reference: dict, reference_dir: Path) 
     main_md, main_rows = table(RECIPE_MAIN_ROWS, found, paper=True, reference=reference, recipe=True)
     abl_md, abl_rows = table(RECIPE_ABLATION_ROWS, found, paper=False, reference=reference, recipe=True)
     claims_md, claim_rows = claims(found)
-    (out / "table_main.md").write_text("# Table I at the recipe's budget\n\n" + note + " Paper figures are as "
-                                       "reported in the paper, not measured here.\n\n" + main_md + "\n")
+    if keep_result:
+        main_md += "\n" + keep_line(keep_result, main_md.split("\n")[0].count("|") - 1)
+        main_rows.append({"group": "keep", "label": KEEP_LABEL, **keep_result})
+        k_md, k_rows = keep_claims(keep_result, keep_ours) if keep_ours else keep_claims(keep_result, Path("-"))
+        claims_md += ("\n\nKEEP's published weights (Cybermonic's GNN-PPO, the paper's GCN row), measured by its own "
+                      "code on the original CybORG; A - B over episodes, SE sqrt(se_A^2 + se_B^2) (the paper's figure "
+                      "has none: its SE is KEEP's over episodes).\n\n" + k_md)
+        claim_rows += k_rows
+    jm = ("IPPO and MAPPO (JaxMARL) are JaxMARL's own baseline files on `envs.cc4.jaxmarl_env` (commit and budget: "
+          "`results/jaxmarl/PLAN.md`; their final parameters, 'chosen at' is their whole training incl. compilation). "
+          if any(g.startswith("jaxmarl_") for g, _ in found) else "")
+    kp = (f"KEEP's row is its own code and published weights on the original CybORG (`{keep}`), the paper's GCN "
+          "figure beside it; CybORG's loop gives no metrics. " if keep_result else "")
+    (out / "table_main.md").write_text("# Table I at the recipe's budget\n\n" + note + " " + jm + kp + "Paper "
+                                       "figures are as reported in the paper, not measured here.\n\n" + main_md + "\n")
     (out / "table_ablation.md").write_text("# Table II at the recipe's budget\n\n" + note + "\n\n" + abl_md + "\n")
     (out / "claims.md").write_text(
         "# The paper's claims at the recipe's budget\n\nA - B: the difference of the rows' means over seeds, SE "
@@ -489,6 +576,11 @@ def main(argv=None):
     p.add_argument("--reference", default="results/reference",
                    help="folder of reference-policy evaluations (<policy>.json)")
     p.add_argument("--levers", default="results/levers", help="folder of lever runs (eval_val777.json each)")
+    p.add_argument("--jaxmarl", default="results/jaxmarl", help="JaxMARL's baselines (ippo-sN/, mappo-sN/: eval.json)")
+    p.add_argument("--keep", default="results/keep/cyborg_official_12345/summary.json",
+                   help="KEEP's published weights on CybORG (experiments.cyborg_official's summary.json)")
+    p.add_argument("--keep-ours", default="results/checkpoints/strong-seed0/cyborg_12345.json",
+                   help="our actor on CybORG (cc4_eval --env cyborg) for the claim against KEEP")
     p.add_argument("--out", default="results", help="the small-budget tables go here, the recipe's to OUT/tables")
     a = p.parse_args(argv)
     runs, out = Path(a.runs), Path(a.out)
@@ -501,7 +593,8 @@ def main(argv=None):
         print(f"error: no evaluated runs (NAME-sSEED/eval.json) under {runs}", file=sys.stderr)
         return 2
     reference = collect_reference(Path(a.reference))
-    recipe = recipe_study(Path(a.tables), out / "tables", reference, Path(a.reference))
+    recipe = recipe_study(Path(a.tables), out / "tables", reference, Path(a.reference), Path(a.jaxmarl),
+                          Path(a.keep), Path(a.keep_ours))
     if recipe is None:
         print(f"note: no evaluated runs under --tables {a.tables}; the recipe's tables are not made", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)

@@ -537,3 +537,43 @@ def test_oracle_play_in_parts_merges_to_the_whole(tmp_path):
     with pytest.raises(SystemExit):
         oracle_bound.parse_args(["--play", "2", "--base", "alert_triage", "--candidates-from", "classes",
                                  "--episode-range", "1", "3", "--out", str(a)])
+
+
+def test_cyborg_official_names_bad_input(tmp_path, capsys):
+    """The official loop's wrapper: a folder without submission.py, or too few episodes for the
+    loop's standard deviation, are named before CybORG is touched (its run: the cyborg marker)."""
+    from experiments import cyborg_official
+
+    assert cyborg_official.main([str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert "no submission.py" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cyborg_official.parse_args([str(tmp_path), "--max-eps", "1", "--out", str(tmp_path / "o")])
+
+
+@pytest.mark.cyborg
+def test_cyborg_official_runs_the_original_loop_on_a_submission(tmp_path):
+    """Two episodes of CybORG's own loop on a minimal submission (Sleep agents, no wrapper): the
+    scores are the loop's, two of them, their mean the reported one."""
+    from acdzero_jax.envs.cyborg_bridge import CybORGUnavailable, import_cyborg
+
+    try:
+        import_cyborg()
+    except CybORGUnavailable as e:
+        pytest.skip(f"CybORG is not installed ({e})")
+    from experiments import cyborg_official
+
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    (sub / "submission.py").write_text(
+        "from CybORG.Agents import SleepAgent\n"
+        "from CybORG.Agents.Wrappers import EnterpriseMAE\n"
+        "class Submission:\n"
+        "    NAME, TEAM, TECHNIQUE = 'sleep', 'test', 'none'\n"
+        "    AGENTS = {f'blue_agent_{i}': SleepAgent() for i in range(5)}\n"
+        "    def wrap(env):\n"
+        "        return EnterpriseMAE(env)\n")
+    out = tmp_path / "out"
+    assert cyborg_official.main([str(sub), "--max-eps", "2", "--seed", "1", "--out", str(out)]) == 0
+    rep = json.loads((out / "summary.json").read_text())
+    assert len(rep["scores"]) == 2 and rep["reward"]["mean"] == pytest.approx(np.mean(rep["scores"]))
+    assert rep["parameters"]["seed"] == 1 and rep["write_to_file"] is False

@@ -117,7 +117,8 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
 # (``pytest -m slow``), like the few modules whose smallest run takes minutes.
 _LINKED = ("checkpoints", "runs", "reference", "levers", "triage")
 _SLOW_MODULES = {"experiments.bench_agent", "experiments.red_teams", "experiments.search_advantage",
-                 "experiments.red_probe", "experiments.model_consistency", "experiments.oracle_bound"}
+                 "experiments.red_probe", "experiments.model_consistency", "experiments.oracle_bound",
+                 "experiments.model_ranking"}
 
 
 def _opt(argv, flag, value):
@@ -141,7 +142,7 @@ def miniature(module, argv, run_dir):
         parts = out.split("/")
         if len(parts) > 2 and parts[0] == "results" and parts[1] in _LINKED:
             argv = _opt(argv, "--out", "scratch/" + "/".join(parts[1:]))
-    if "--env" in argv and argv[argv.index("--env") + 1] == "cyborg" or name in ("fidelity", "run_submission", "triage_parity") \
+    if "--env" in argv and argv[argv.index("--env") + 1] == "cyborg" or name in ("fidelity", "run_submission", "triage_parity", "cyborg_official") \
             or "--engine" in argv and argv[argv.index("--engine") + 1] == "cyborg":
         needs = "cyborg"  # run_submission: a published entry's agents import CybORG
     elif "--coordinator" in argv:
@@ -192,12 +193,23 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(argv, "--submission", folder), "--episodes", 1)
         if "--out" in argv:
             argv = _opt(argv, "--out", "submission.json")
+    elif name == "cyborg_official":  # CybORG's own loop on a published entry fetched outside the repository
+        folder = os.environ.get("ACDZERO_SUBMISSION", "no-submission")
+        argv = _opt(_opt([folder if a == "SUBMISSION" else a for a in argv], "--max-eps", 2), "--out", "official")
     elif name == "jaxmarl_baseline":  # JaxMARL's own baseline file, fetched outside the repository
         root = os.environ.get("ACDZERO_JAXMARL", "no-jaxmarl-checkout")
         argv = [a.replace("PATH/JaxMARL", root) for a in argv]
         argv = _opt(_opt(_opt(argv, "--set", "TOTAL_TIMESTEPS=2048"), "--val-episodes", 1), "--episodes", 1)
         argv = _opt(_opt(argv, "--out", "scratch/jaxmarl"), "--config", os.path.join(ROOT, argv[argv.index("--config") + 1]))
         needs = "jaxmarl-baselines"
+    elif name == "offline_model":  # the smoke networks, a few updates; the trained actors: the tiny run
+        if "--resume" not in argv:
+            argv = _opt(argv, "--preset", "smoke")
+        if "--actors" in argv:
+            argv = _opt(argv, "--actors", run_dir)
+        argv = _opt(argv, "--total-steps", 64 if "--resume" in argv else 32) + ["--no-progress"]
+    elif name == "model_ranking":  # the models: the tiny run; the last steps of two episodes
+        argv = _opt(_opt(_opt(_opt(argv, "--checkpoints", run_dir), "--episodes", 2), "--starts", 494), "--rollouts", 1)
     elif name == "model_consistency":
         argv = _opt(argv, "--rollouts", 1)
     elif name == "red_probe":
@@ -268,14 +280,16 @@ def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monk
             import_cyborg()
         except CybORGUnavailable as e:
             pytest.skip(f"CybORG is not installed ({e})")
-        if module in ("experiments.run_submission", "experiments.triage_parity") \
-                and not os.path.exists(mini[mini.index("--submission") + 1]):
+        folder = mini[0] if module == "experiments.cyborg_official" else (
+            mini[mini.index("--submission") + 1] if "--submission" in mini else None)
+        if folder is not None and not os.path.exists(folder):
             pytest.skip("set ACDZERO_SUBMISSION (PUNCH's entry) or ACDZERO_TRIAGE_ENTRY (the triage heuristic) to a CC4 "
                         "submission folder (their code is not in this repository)")
     monkeypatch.chdir(ws)
     from experiments import cc4_train
 
-    if module == "experiments.cc4_train" and "--resume" not in mini:  # scratch output, trained afresh
+    trains = module in ("experiments.cc4_train", "experiments.offline_model")
+    if trains and "--resume" not in mini:  # scratch output, trained afresh
         out = os.path.realpath(mini[mini.index("--out") + 1])
         assert not out.startswith(os.path.realpath(ROOT) + os.sep), f"{out}: would write into the repository"
         shutil.rmtree(out, ignore_errors=True)
@@ -283,7 +297,7 @@ def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monk
         # a run the documentation trains first (in another test, maybe on another worker)
         assert cc4_train.main(["--preset", "smoke", "--total-steps", "32", "--no-progress",
                                "--out", mini[mini.index("--checkpoint") + 1]]) == 0
-    if module == "experiments.cc4_train" and "--resume" in mini:  # a run of its own to resume
+    if trains and "--resume" in mini:  # a run of its own to resume
         out = mini[mini.index("--out") + 1]
         if not os.path.exists(os.path.join(out, "checkpoint")):
             fresh = [x for x in _opt(mini, "--total-steps", 32) if x != "--resume"]

@@ -255,3 +255,34 @@ def test_a_claim_is_also_paired_over_the_evaluations_episodes():
     found[b][1] = run(1, [-120.0, -200.0, -170.0], eval_seed=777)  # not the same episodes: no pairing
     assert "episodes" not in paper_tables.difference(found, a, b)
     assert paper_tables.claims(found)[0].splitlines()[2].endswith("| - |")
+
+
+def test_jaxmarl_runs_and_keeps_cyborg_score_are_rows_of_table_one(tmp_path):
+    """JaxMARL's baseline runs (``ippo-sN``; calibration runs are not rows) read their training from
+    config.json; KEEP's published weights come from cyborg_official's summary.json, beside the
+    paper's GCN figure, and its claims compare it with the paper's figure and with our actor on CybORG."""
+    metrics = {k: 0.5 for k, _, _ in paper_tables.METRICS}
+    for name, score in (("ippo-s0", -3000.0), ("ippo-s1", -3100.0), ("calib-ippo-s100", -9999.0)):
+        run = tmp_path / "jaxmarl" / name
+        run.mkdir(parents=True)
+        (run / "eval.json").write_text(json.dumps({"score_mean": score, "score_se": 10.0, "score_std": 100.0,
+                                                   "episodes": 100, "metrics": metrics}))
+        (run / "config.json").write_text(json.dumps({"env_steps": 6_000_000, "train_wall_seconds": 3300.0}))
+    found = paper_tables.collect_jaxmarl(tmp_path / "jaxmarl")
+    assert list(found) == [("jaxmarl_ippo", "eval.json")] and [s for s, _, _ in found[("jaxmarl_ippo", "eval.json")]] == [0, 1]
+    md, _ = paper_tables.table(paper_tables.RECIPE_MAIN_ROWS, found, paper=True, recipe=True)
+    ippo = next(line for line in md.split("\n") if line.startswith("| IPPO (JaxMARL)"))
+    assert "-3050.0 +- 50.0" in ippo and "| 2 of 3 |" in ippo and "| 55 / 55 |" in ippo and "6.00M" in ippo
+    assert "| MAPPO (JaxMARL)" in md and "not run yet" in md.split("| MAPPO (JaxMARL)")[1].split("\n")[0]
+    summary = tmp_path / "summary.json"
+    summary.write_text(json.dumps({"scores": [-190.0, -200.0, -180.0, -190.0], "reward": {"mean": -190.0, "stdev": 8.16},
+                                   "parameters": {"seed": 12345}}))
+    keep = paper_tables.read_keep(summary)
+    assert keep["score"] == -190.0 and keep["episodes"] == 4 and abs(keep["se"] - 8.165 / 2) < 1e-3
+    line = paper_tables.keep_line(keep, 12)
+    assert "-190.0 +- 4.1 (se over episodes; CybORG)" in line and "-193.68" in line
+    ours = tmp_path / "ours.json"
+    ours.write_text(json.dumps({"score_mean": -150.0, "score_se": 5.0, "episodes": 30}))
+    _, rows = paper_tables.keep_claims(keep, ours)
+    assert rows[0]["holds"] == "yes: within 2 SE"  # -190 against the paper's -193.68, SE 4.1
+    assert rows[1]["diff"] == 40.0 and rows[1]["holds"] == "yes"

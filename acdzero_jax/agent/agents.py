@@ -166,7 +166,8 @@ class ACDZeroAgents:
             views = jax.vmap(flat_observation)(obs).astype(jnp.float32)
         return views, jax.vmap(G.graph_action_mask)(obs), ~obs.busy
 
-    def _messages(self, obs):
+    def outgoing_messages(self, obs: BlueObservation):
+        """The messages the agents send with their actions (``[B, 5, 8]``): a function of blue's own view."""
         if self.messages == "none":
             return jnp.zeros(obs.busy.shape + (C.MESSAGE_BITS,), bool)
         return jax.vmap(summary_messages)(obs)
@@ -206,7 +207,7 @@ class ACDZeroAgents:
         action, weights, logp, value, root_value, differs = (
             per_agent(x) for x in (action, weights, logp, value, root_value, differs))
         action = jnp.where(decision, action, G.SLEEP_ACTION)
-        return Decision(flat_actions=G.graph_to_flat(action), messages=self._messages(obs), action=action,
+        return Decision(flat_actions=G.graph_to_flat(action), messages=self.outgoing_messages(obs), action=action,
                         decision=decision, valid=valid, behaviour_logp=logp, search_policy=weights, value=value,
                         deferred=idle & ~decision, root_value=root_value, search_differs=differs & decision)
 

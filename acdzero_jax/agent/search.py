@@ -99,6 +99,23 @@ def root_outputs(networks: AgentNetworks, params, obs, valid):
     return root, masked_logits(logits, valid), value
 
 
+def one_step_values(networks: AgentNetworks, gamma: float, params, obs, actions):
+    """The model's value of taking each of ``actions`` at one agent's observations: ``R(s, a) +
+    gamma^duration(a) V(g(s, a))``, what the search's recurrent step scores a root child with (the
+    network's scaled units). ``obs``: a batch ``[B, ...]`` of one agent's observations; ``actions``
+    int32[B, C] graph actions. Returns f32[B, C]."""
+    root = jax.vmap(networks.represent, in_axes=(None, 0))(params, obs)
+
+    def one(latent, keys, acts):
+        def q(a):
+            nxt, reward = networks.dynamics(params, latent, keys, a)
+            _, value = networks.predict(params, nxt, keys)
+            return reward + gamma ** _ACTION_DURATION[a].astype(jnp.float32) * value
+        return jax.vmap(q)(acts)
+
+    return jax.vmap(one)(root.latent, root.keys, actions)
+
+
 def make_search(networks: AgentNetworks, cfg: SearchConfig):
     """Returns ``search(params, obs, valid, key, train) -> SearchOutput`` for batched observations.
 

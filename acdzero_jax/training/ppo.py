@@ -660,10 +660,8 @@ def update(s: Setup, runner: RunnerState):
     return runner.replace(params=params, opt_state=opt_state, update=runner.update + 1), metrics
 
 
-def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: CC4Env | None = None) -> Trainer:
-    """The :class:`Trainer` of a config. ``networks`` overrides the default networks of ``config.net``
-    (a fork swaps ``h``, ``g``, ``R`` or ``f`` there); ``env`` the environment (default: CC4 against
-    ``config.red_team``)."""
+def make_setup(config: TrainConfig, networks: AgentNetworks | None = None, env: CC4Env | None = None) -> Setup:
+    """The :class:`Setup` of a config (see :func:`make_train`; also the offline model's, ``training.offline``)."""
     cfg = config.resolved()
     if cfg.algo == "dqn_flat":
         raise ValueError("dqn_flat is trained by training.dqn.make_dqn_train (training.make_trainer picks it)")
@@ -672,7 +670,15 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
                            search_overflow=cfg.capacity.search_overflow)
     vec = VecCC4(env or CC4Env(CC4Config(red_team=cfg.red_team)), cfg.n_envs)
     tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(learning_rate(cfg)))
-    s = Setup(cfg=cfg, nets=nets, agents=agents, vec=vec, tx=tx)
+    return Setup(cfg=cfg, nets=nets, agents=agents, vec=vec, tx=tx)
+
+
+def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: CC4Env | None = None) -> Trainer:
+    """The :class:`Trainer` of a config. ``networks`` overrides the default networks of ``config.net``
+    (a fork swaps ``h``, ``g``, ``R`` or ``f`` there); ``env`` the environment (default: CC4 against
+    ``config.red_team``)."""
+    s = make_setup(config, networks, env)
+    cfg, nets = s.cfg, s.nets
 
     def init(key) -> RunnerState:
         return init_runner(s, key)
@@ -680,6 +686,6 @@ def make_train(config: TrainConfig, networks: AgentNetworks | None = None, env: 
     def step(runner: RunnerState):
         return update(s, runner)
 
-    return Trainer(config=cfg, init=init, update=step, train=scan_updates(init, step, cfg.n_updates), tx=tx,
+    return Trainer(config=cfg, init=init, update=step, train=scan_updates(init, step, cfg.n_updates), tx=s.tx,
                    networks=nets, collect=functools.partial(collect, s), optimise=functools.partial(optimise, s),
                    loss_fn=functools.partial(loss, s, False), grad_fn=functools.partial(agent_grads, s))

@@ -152,3 +152,30 @@ def action_mask(host_exists: jnp.ndarray) -> jnp.ndarray:
     """bool[5, 242] valid-action mask for one episode, from ``host_exists`` (bool[137])."""
     host_ok = jnp.where(jnp.asarray(ACTION_HOST) >= 0, host_exists[jnp.maximum(jnp.asarray(ACTION_HOST), 0)], True)
     return host_ok & ~jnp.asarray(ACTION_IS_PADDING)
+
+
+def one_of_each_verb(mask: jnp.ndarray, verbs, key) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``(actions int32[5, V], has bool[5, V])``: for each agent and each verb of ``verbs`` (blue
+    verb ids, ``C.B_*``), one of the agent's valid actions of that verb (``mask`` bool[5, 242])
+    drawn uniformly with ``key``; ``has`` is False where the agent has none (its entry is then 0)."""
+    import jax
+
+    verbs = jnp.asarray(verbs, jnp.int32)
+    of_verb = (jnp.asarray(ACTION_VERB)[:, None, :] == verbs[None, :, None]) & mask[:, None, :]  # [5, V, 242]
+    u = jax.random.uniform(key, of_verb.shape)
+    pick = jnp.argmax(jnp.where(of_verb, u, -1.0), axis=-1).astype(jnp.int32)
+    return pick, of_verb.any(-1)
+
+
+def explore_classes(actions: jnp.ndarray, mask: jnp.ndarray, key, epsilon) -> jnp.ndarray:
+    """Epsilon-exploration over the action classes: each agent's action (int32[5], flat) is, with
+    probability ``epsilon``, replaced by a valid action of a class (blue verb) drawn uniformly among
+    the classes it has a valid action of, the action drawn uniformly within that class. A busy
+    agent's submission is discarded by the simulator anyway, so no agent is treated apart."""
+    import jax
+
+    k_coin, k_verb, k_act = jax.random.split(key, 3)
+    picks, has = one_of_each_verb(mask, np.arange(C.N_BLUE_VERBS), k_act)  # [5, 8]
+    verb = jax.random.categorical(k_verb, jnp.where(has, 0.0, -jnp.inf), axis=-1)  # uniform over the classes
+    drawn = jnp.take_along_axis(picks, verb[:, None], axis=1)[:, 0]
+    return jnp.where(jax.random.uniform(k_coin, actions.shape) < epsilon, drawn, actions).astype(actions.dtype)

@@ -105,14 +105,18 @@ class CC4MultiAgentEnv(MultiAgentEnv):
         self._actions(actions)  # traced or not: the dict, the agents, the dtypes; concrete values: the range
         return super().step(key, state, actions, reset_state)
 
-    def step_env(self, key, state: CC4MarlState, actions):
+    def executed_actions(self, state: CC4MarlState, actions) -> tuple[jax.Array, jax.Array]:
+        """``(flat actions int32[5], valid bool[5])``: what the simulator executes for the per-agent
+        ``actions`` (an out-of-range or masked action runs Sleep, as in the original)."""
         acts = self._actions(actions)
-        mask = state.obs.action_mask
         valid = (acts >= 0) & (acts < A.MAX_ACTIONS)
         idx = jnp.where(valid, acts, jnp.asarray(A.SLEEP_INDEX))
-        valid = valid & jnp.take_along_axis(mask, idx[:, None], axis=1)[:, 0]
-        env_state, ts = self.env.step(state.env_state, jnp.where(valid, idx, jnp.asarray(A.SLEEP_INDEX)),
-                                      jnp.zeros((C.N_BLUE, C.MESSAGE_BITS), bool), key)
+        valid = valid & jnp.take_along_axis(state.obs.action_mask, idx[:, None], axis=1)[:, 0]
+        return jnp.where(valid, idx, jnp.asarray(A.SLEEP_INDEX)), valid
+
+    def step_env(self, key, state: CC4MarlState, actions):
+        executed, valid = self.executed_actions(state, actions)
+        env_state, ts = self.env.step(state.env_state, executed, jnp.zeros((C.N_BLUE, C.MESSAGE_BITS), bool), key)
         rewards = state.rewards.at[state.step].set(ts.reward)
         done = ts.last()
         score = jnp.where(done, episode_score(rewards, self.config.steps - 2), 0.0)
