@@ -125,11 +125,21 @@ class AuxConfig:
     teacher_anneal: float = 0.5
     teacher_floor: float = 0.0
     teacher: str = "analyse_oldest_restore"
+    # Zone credit: each agent is trained on ``team_credit`` x the team reward plus ``1 -
+    # team_credit`` x its own zone's share of it (the penalties of its subnets' greens and Impacts,
+    # and its own Restore costs: ``ppo.zone_reward``; the undefended subnets' go to no agent). 1.0 is
+    # the team reward alone. Five agents share one team reward, so an agent's advantage is mostly
+    # the other agents' noise; its zone's share is the part its own actions move. The official
+    # score is always the team's. (Measured without a teacher at 300k env-steps and removed on
+    # 2026-12-20 as ``team_credit``; back for issue 48's lever near the teacher.)
+    team_credit: float = 1.0
 
     def __post_init__(self):
         for name in ("red_shaping", "red_probe_coef", "teacher_coef"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"AuxConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.team_credit <= 1.0:
+            raise ValueError(f"AuxConfig.team_credit must be in [0, 1], got {self.team_credit}")
         if not 0.0 < self.teacher_anneal <= 1.0:
             raise ValueError(f"AuxConfig.teacher_anneal must be in (0, 1], got {self.teacher_anneal}")
         if self.teacher not in TEACHERS:
@@ -309,12 +319,12 @@ LEGACY_KEYS = {
     **{k: f"ppo.{k}" for k in ("n_epochs", "n_minibatches", "gae_lambda", "clip_eps", "ent_coef", "value_loss")},
     "search_capacity": "capacity.search", "search_overflow": "capacity.search_overflow",
     "update_capacity": "capacity.update", "update_overflow": "capacity.update_overflow",
-    **{k: f"aux.{k}" for k in ("red_shaping", "red_probe_coef", "teacher_coef", "teacher_anneal")},
+    **{k: f"aux.{k}" for k in ("red_shaping", "red_probe_coef", "teacher_coef", "teacher_anneal", "team_credit")},
 }
 # options measured, rejected and removed on 2026-12-20 (results in RESULTS.md / results/JOURNAL.md),
 # with the value at which they changed nothing; saved configs that set another value still load
 # (``from_dict``: the option changed training only) but cannot be trained on (``removed_options``)
-REMOVED = {"team_credit": 1.0, "act_with": "search", "value_target": "critic", "consistency_coef": 0.0,
+REMOVED = {"act_with": "search", "value_target": "critic", "consistency_coef": 0.0,
            "red_probe_unroll": False, "net.host_head_latent": False}
 
 

@@ -34,7 +34,7 @@ semi-MDP: its reward is the discounted sum of the team rewards until the agent's
 in scaled units (``reward_scale`` x the team reward).
 
 Options measured and rejected (their results stay in RESULTS.md and results/JOURNAL.md) were
-removed on 2026-12-20: per-zone credit (``team_credit``), acting with the actor only
+removed on 2026-12-20: per-zone credit (``team_credit``; back as ``AuxConfig.team_credit`` for a lever near the teacher), acting with the actor only
 (``act_with``), search-bootstrapped value targets (``value_target``), the latent consistency loss
 (``consistency_coef``) and the red-presence loss on the unroll (``red_probe_unroll``).
 ``config.from_dict`` still reads the configs of runs that used them, for evaluation.
@@ -78,7 +78,7 @@ class Transition(NamedTuple):
     logp: jax.Array  # f32[E, 5]: log pi_theta_old(action) at collection time
     pi: jax.Array  # f32[E, 5, A]: search policy
     value: jax.Array  # f32[E, 5]
-    reward: jax.Array  # f32[E, 5]: each agent's reward (raw units; plus the shaping, AuxConfig.red_shaping)
+    reward: jax.Array  # f32[E, 5]: each agent's credited reward (raw units; AuxConfig.team_credit, plus the shaping, red_shaping)
     done: jax.Array  # bool[E]: episode ended at this step
     deferred: jax.Array  # bool[E, 5]: idle but beyond the search capacity (waited a step)
     root_value: jax.Array  # f32[E, 5]: the search's root value (diagnostics)
@@ -194,6 +194,23 @@ class Setup(NamedTuple):
 # Rewards (training signals only; the official score is always the team's)
 # ---------------------------------------------------------------------------------------------
 _HOST_AGENT = jnp.asarray(C.HOST_BLUE[:, None] == np.arange(C.N_BLUE)[None, :], jnp.float32)  # [H, 5]
+_BLUE_ZONE = jnp.asarray(C.BLUE_ZONE, jnp.float32)  # [5, 9]
+
+
+def zone_reward(info) -> jax.Array:
+    """Each blue agent's share of the team reward ([..., 5] from a ``StepInfo`` with leading dims):
+    the green-failure and Impact penalties charged to its own subnets plus its own Restore cost.
+    The undefended subnets' penalties (contractor network, internet) go to no agent."""
+    by_subnet = info.reward_by_type.sum(-2)  # [..., 9]
+    return by_subnet @ _BLUE_ZONE.T + info.restore_cost_by_agent
+
+
+def credited_reward(team, info, team_credit: float) -> jax.Array:
+    """``team_credit * team + (1 - team_credit) * zone_reward`` ([..., 5]; ``team`` [...]; ``AuxConfig.team_credit``)."""
+    team = jnp.broadcast_to(team[..., None], team.shape + (C.N_BLUE,))
+    if team_credit == 1.0:
+        return team
+    return team_credit * team + (1.0 - team_credit) * zone_reward(info)
 
 
 def red_potential(ts) -> jax.Array:
@@ -226,7 +243,7 @@ def rollout_step(s: Setup, carry: RolloutCarry, key) -> tuple[RolloutCarry, Tran
     obs = ts.observation
     d = s.agents.decide(carry.params, obs, k_act, search=cfg.uses_search, train=True, act_with_search=carry.act_search)
     env_state, ts2 = s.vec.step(carry.env_state, d.flat_actions, d.messages, k_env)
-    reward = jnp.broadcast_to(ts2.reward[..., None], ts2.reward.shape + (C.N_BLUE,))
+    reward = credited_reward(ts2.reward, ts2.extras, cfg.aux.team_credit)
     if cfg.aux.red_shaping:  # ts: the previous step's timestep (its potential is 0 after a reset)
         reward = reward + cfg.aux.red_shaping * (cfg.gamma * red_potential(ts2) - red_potential(ts))
     scored = obs.t < C.SCORED_STEPS

@@ -63,6 +63,25 @@ def test_red_potential_counts_each_agents_red_hosts(random_play):
 def test_bad_shaping_settings_are_rejected():
     with pytest.raises(ValueError, match="red_shaping"):
         AuxConfig(red_shaping=-1.0)
+    with pytest.raises(ValueError, match="team_credit"):
+        AuxConfig(team_credit=1.5)
+
+
+def test_zone_credit_mixes_the_team_reward_and_each_agents_zone_share(random_play):
+    from acdzero_jax.config import from_dict, removed_options, to_dict, TrainConfig
+    from acdzero_jax.training.ppo import credited_reward, zone_reward
+
+    _, ts = random_play
+    team = np.asarray(ts.reward)
+    np.testing.assert_array_equal(np.asarray(credited_reward(ts.reward, ts.extras, 1.0)), np.repeat(team[:, None], 5, 1))
+    zone = np.asarray(zone_reward(ts.extras))
+    got = np.asarray(credited_reward(ts.reward, ts.extras, 0.25))
+    np.testing.assert_allclose(got, 0.25 * team[:, None] + 0.75 * zone, atol=1e-5)
+    # the option's runs before its removal (top-level ``team_credit``) load as they trained
+    old = to_dict(TrainConfig())
+    old["team_credit"] = 0.0
+    del old["aux"]["team_credit"]
+    assert from_dict(old).aux.team_credit == 0.0 and not removed_options(old)
 
 
 def test_blind_recover_removes_or_restores_own_hosts_when_idle_only(random_play):
