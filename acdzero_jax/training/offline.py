@@ -154,10 +154,7 @@ def update(s: ppo.Setup, behaviours: tuple[Behaviour, ...], prior: str | None, s
     batch = ppo.make_batch(cfg, traj, last_value, jnp.float32(1.0), jnp.float32(0.0))
     batch = batch._replace(advantage=jnp.zeros_like(batch.advantage))  # no PPO term: the learner never acted
     params, opt_state, metrics = ppo.optimise(s, state.params, state.opt_state, batch, k_opt)
-    w = traj.decision.astype(jnp.float32)
-    tgt = jnp.moveaxis(batch.target, 0, 2)
-    metrics.update(episodes=carry.n_done, score_sum=carry.score_sum, behaviour=which, decisions=traj.decision.sum(),
-                   value_ev=ppo.explained_variance(traj.value, tgt, w))
+    metrics.update(episodes=carry.n_done, score_sum=carry.score_sum, behaviour=which, decisions=traj.decision.sum())
     state = state.replace(params=params, opt_state=opt_state, env_state=carry.env_state, timestep=carry.timestep,
                           key=key, update=state.update + 1, env_steps=state.env_steps + cfg.rollout_steps * cfg.n_envs,
                           ep_score=carry.ep_score)
