@@ -168,7 +168,7 @@ def test_the_committed_runs_were_trained_by_the_suites_commands():
     """Each run folder of the recipe's tables was trained by its job's command; the recipe's seeds,
     trained before the plan under the preset's former name, by a command that gives the same
     configuration as the job's today."""
-    from acdzero_jax.config import to_dict
+    from acdzero_jax.config import from_dict, to_dict
     from experiments import cc4_train, run_suite
 
     def args_of(command):
@@ -184,7 +184,7 @@ def test_the_committed_runs_were_trained_by_the_suites_commands():
         saved = json.loads(cfg.read_text())
         if job.source:  # the job's command today trains the run's configuration
             today = to_dict(cc4_train.build_config(cc4_train.parse_args(list(job.train) + ["--out", "x"])).resolved())
-            assert today == saved["train"], name
+            assert today == to_dict(from_dict(saved["train"])), name  # fields added since: their defaults
         else:  # the command that ran, but for the observation version pinned since (the version it read)
             assert saved["train"]["net"]["obs_version"] == int(run_suite.TABLE_OBS[1].split("=")[1]), name
             words = list(job.train)
