@@ -143,8 +143,10 @@ def merge_parts(paths: list[str], out: str, argv=None) -> int:
 
     parts = [json.loads(Path(p).read_text()) for p in paths]
     same = ("mode", "base", "seed", "candidates", "rollouts", "candidates_from", "from_step")
+    # with the classes' candidates --candidates is unused (parts before 2026-12-24 08:00 recorded its default)
+    compared = [k for k in same if not (k == "candidates" and parts[0].get("candidates_from") == "classes")]
     for p in parts[1:]:
-        diff = [k for k in same if p.get(k) != parts[0].get(k)]
+        diff = [k for k in compared if p.get(k) != parts[0].get(k)]
         if diff:
             print(f"error: the parts differ in {diff}; merge the parts of one study only", file=sys.stderr)
             return 2
@@ -154,6 +156,8 @@ def merge_parts(paths: list[str], out: str, argv=None) -> int:
     own = np.concatenate([p[key] for p in parts])
     decisions = sum(p["decisions"] for p in parts)
     report = {k: parts[0].get(k) for k in same + ("algo", "checkpoint", "candidate_classes")}
+    if report["candidates_from"] == "classes":
+        report["candidates"] = None
     report.update({"parts": paths, "episodes": len(scores), "lookahead": mean_ci(scores),
                    ("base_score" if key == "base_scores" else "actor"): mean_ci(own), "gain": mean_ci(scores - own),
                    "changed_frac": sum(p["changed_frac"] * p["decisions"] for p in parts) / max(decisions, 1),
@@ -425,7 +429,8 @@ def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps
         return summary(x) if N > 1 else {"mean": float(np.mean(x))}
 
     report = {
-        **report, "checkpoint": args.checkpoint, "seed": args.seed, "episodes": N, "candidates": C_, "rollouts": M,
+        **report, "checkpoint": args.checkpoint, "seed": args.seed, "episodes": N,
+        "candidates": None if getattr(args, "candidates_from", "actor") == "classes" else C_, "rollouts": M,
         "episode_range": [lo, hi],
         "lookahead": stat(scores), keys[0]: stat(own_scores), "gain": stat(scores - own_scores),
         "changed_frac": changed / max(decisions, 1), "decisions": decisions,
