@@ -9,7 +9,11 @@ do). For every other report, the table gives its score and its difference from `
 episode by episode (mean +- standard error over the episodes, and the normal 95 % interval), then
 the same paired difference per part of the score: local work failed (LWF), red impacts (RIA,
 with the contractor network, which no blue agent defends, apart), the Restores' cost, and per
-phase. Writes Markdown and a JSON beside it.
+phase. Then, where both reports count the executed actions (``cc4_eval`` reports since
+2026-12-24), where the other acts differently: per blue agent, its mean Analyses, Removes,
+Restores, decoys, blocks and allows per episode with the paired difference, beside the paired
+difference of its own zones' score (what acting so is worth there), and the hosts whose counts
+differ most. Writes Markdown and a JSON beside it.
 """
 from __future__ import annotations
 
@@ -20,10 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
+from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.evaluation.stats import mean_ci
 
 PARTS = [("LWF", "LWF"), ("RIA", "RIA"), ("zone CN", "CN zone"), ("restore cost", "Restores"),
          ("phase 0", "phase 0"), ("phase 1", "phase 1"), ("phase 2", "phase 2")]
+
+
+VERBS = ("Analyse", "Remove", "Restore", "DeployDecoy", "BlockTrafficZone", "AllowTrafficZone")
+AGENT_ZONES = [[C.SUBNET_SHORT[z] for z in zones] for zones in C.BLUE_SUBNETS]  # blue_agent_i's subnets
+TOP_HOSTS = 8
 
 
 def _load(path: str) -> dict:
@@ -50,7 +60,35 @@ def compare(base: dict, other: dict) -> dict:
     for key, _ in PARTS:
         if key in pb and key in po:
             out[key] = mean_ci(np.subtract(po[key], pb[key]))
+    if "actions" in base and "actions" in other:
+        out["agents"] = compare_actions(base, other)
+        out["hosts"] = host_differences(base["actions"]["by_host"], other["actions"]["by_host"])
     return out
+
+
+def compare_actions(base: dict, other: dict) -> list[dict]:
+    """Per blue agent: the paired difference of its zones' score, and for each verb both reports'
+    mean count per episode and the paired difference."""
+    pb, po = base["breakdown"]["per_episode"], other["breakdown"]["per_episode"]
+    ab, ao = base["actions"]["per_episode"], other["actions"]["per_episode"]
+    rows = []
+    for a, zones in enumerate(AGENT_ZONES):
+        zone = lambda per: np.sum([per[f"zone {z}"] for z in zones], axis=0)  # noqa: E731
+        row = {"agent": f"blue_agent_{a}", "zones": zones, "zone_score": mean_ci(zone(po) - zone(pb)), "verbs": {}}
+        for v in VERBS:
+            b, o = np.asarray(ab[f"{v}|blue_agent_{a}"]), np.asarray(ao[f"{v}|blue_agent_{a}"])
+            row["verbs"][v] = {"base": float(b.mean()), "other": float(o.mean()), "diff": mean_ci(o - b)}
+        rows.append(row)
+    return rows
+
+
+def host_differences(base: dict, other: dict, top: int = TOP_HOSTS) -> list[dict]:
+    """The ``top`` (verb, host) pairs whose mean count per episode differs most between the reports."""
+    diffs = [{"verb": v, "host": h, "base": base.get(v, {}).get(h, 0.0), "other": other.get(v, {}).get(h, 0.0)}
+             for v in sorted(set(base) | set(other))
+             for h in sorted(set(base.get(v, {})) | set(other.get(v, {})))]
+    diffs.sort(key=lambda d: -abs(d["other"] - d["base"]))
+    return diffs[:top]
 
 
 def markdown(base_name: str, base: dict, rows: list[tuple[str, dict]], command: str) -> str:
@@ -63,8 +101,28 @@ def markdown(base_name: str, base: dict, rows: list[tuple[str, dict]], command: 
         parts = [f"{c[k]['mean']:+.1f} +- {c[k]['se']:.1f}" if k in c else "" for k, _ in PARTS]
         lines.append(f"| {name} | {c['score']:.1f} | {d['mean']:+.1f} +- {d['se']:.1f} | "
                      f"[{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}] | " + " | ".join(parts) + " |")
+    for name, c in rows:
+        if "agents" in c:
+            lines += ["", *actions_markdown(name, base_name, c)]
     lines += ["", f"(mean +- standard error over the episodes; made by `{command}`)", ""]
     return "\n".join(lines)
+
+
+def actions_markdown(name: str, base_name: str, c: dict) -> list[str]:
+    """Where ``name`` acts differently from ``base_name``: the agents' table, then the hosts."""
+    head = ["agent (zones)", "its zones' score, paired"] + list(VERBS)
+    lines = [f"Where `{name}` acts differently from `{base_name}`: executed actions per episode, "
+             f"`{name}`'s mean (paired difference +- SE).", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in c["agents"]:
+        z = r["zone_score"]
+        cells = [f"{r['verbs'][v]['other']:.1f} ({r['verbs'][v]['diff']['mean']:+.1f} +- {r['verbs'][v]['diff']['se']:.1f})"
+                 for v in VERBS]
+        lines.append(f"| {r['agent']} ({'/'.join(r['zones'])}) | {z['mean']:+.1f} +- {z['se']:.1f} | " + " | ".join(cells) + " |")
+    if c["hosts"]:
+        lines += ["", "Hosts whose counts differ most (mean per episode, " + f"`{base_name}` -> `{name}`): " + "; ".join(
+            f"{d['verb']} {d['host']} {d['base']:.1f} -> {d['other']:.1f}" for d in c["hosts"]) + "."]
+    return lines
 
 
 def main(argv=None) -> int:

@@ -151,6 +151,11 @@ def merge_parts(paths: list[str], out: str, argv=None) -> int:
             print(f"error: the parts differ in {diff}; merge the parts of one study only", file=sys.stderr)
             return 2
     parts.sort(key=lambda p: p["episode_range"][0])
+    for prev, nxt in zip(parts, parts[1:]):
+        if nxt["episode_range"][0] < prev["episode_range"][1]:
+            print(f"error: episode ranges {prev['episode_range']} and {nxt['episode_range']} overlap; "
+                  "each episode may come from one part only", file=sys.stderr)
+            return 2
     key = "base_scores" if parts[0].get("mode") == "play_over_base" else "actor_scores"
     scores = np.concatenate([p["scores"] for p in parts])
     own = np.concatenate([p[key] for p in parts])

@@ -534,6 +534,7 @@ def test_oracle_play_in_parts_merges_to_the_whole(tmp_path):
     w, m = json.loads(whole.read_text()), json.loads(merged.read_text())
     assert m["scores"] == w["scores"] and m["base_scores"] == w["base_scores"] and m["episodes"] == 3
     assert m["cost"]["env_steps"] == w["cost"]["env_steps"] and m["gain"]["mean"] == pytest.approx(w["gain"]["mean"])
+    assert oracle_bound.main(["--merge", str(a), str(whole), "--out", str(merged)]) == 2  # episodes 0-1 twice
     with pytest.raises(SystemExit):
         oracle_bound.parse_args(["--play", "2", "--base", "alert_triage", "--candidates-from", "classes",
                                  "--episode-range", "1", "3", "--out", str(a)])

@@ -18,6 +18,9 @@ team rewards, a fresh topology per episode, episodes vectorised. Metric definiti
   *executed* Impact is scored by the reward, ``impacts_executed`` counts those.
 * ``recovery_error``: percentage of executed Remove/Restore actions that were unnecessary (no red
   session on the target) or left red in place (a red session on the target right after it).
+
+Beside the metrics, a report counts what the defenders did (:func:`actions_from`, from blue's own
+executed actions): each verb per agent and episode, and each host verb per host.
 """
 from __future__ import annotations
 
@@ -36,7 +39,8 @@ def collect_for_metrics(ts):
     """Per-step extractor for ``rollout.run_episodes(collect=...)``."""
     info = ts.extras
     return {"red_any": info.host_red_user | info.host_red_root, "red_root": info.host_red_root,
-            "exists": ts.observation.host_exists, "verb": info.blue_exec_verb, "had_red": info.blue_exec_had_red,
+            "exists": ts.observation.host_exists, "verb": info.blue_exec_verb, "host": info.blue_exec_host,
+            "had_red": info.blue_exec_had_red,
             "red_left": info.blue_exec_red_left, "impacts": info.impacts_success, "impacts_exec": info.impacts_executed}
 
 
@@ -81,6 +85,30 @@ def metrics_from(collected: dict) -> dict:
         "impacts_executed": float(np.asarray(collected["impacts_exec"]).sum(-1).mean()),
         "recovery_error": error, "recoveries_per_episode": float(rec.sum((1, 2)).mean()),
     }
+
+
+ACTION_VERBS = (C.B_ANALYSE, C.B_REMOVE, C.B_RESTORE, C.B_DECOY, C.B_BLOCK, C.B_ALLOW)
+
+
+def actions_from(collected: dict) -> dict:
+    """What the defenders did, from the executed actions ``verb`` / ``host`` ``[N, T, 5]``:
+    ``per_episode`` counts of each verb per agent (``"Remove|blue_agent_2"``: a list over the
+    episodes, for paired comparisons), and ``by_host`` the mean count per episode of each host verb
+    on each host (``{"Restore": {hostname: mean}}``, hosts never targeted left out)."""
+    verb, host = np.asarray(collected["verb"]), np.asarray(collected["host"])
+    n = verb.shape[0]
+    per, by_host = {}, {}
+    for v in ACTION_VERBS:
+        name = C.BLUE_VERB_NAMES[v]
+        hit = verb == v  # [N, T, 5]
+        for a in range(C.N_BLUE):
+            per[f"{name}|blue_agent_{a}"] = hit[..., a].sum(1).astype(float).tolist()
+        slots = host[hit]
+        if v in (C.B_BLOCK, C.B_ALLOW) or not slots.size:  # zone pairs: no host
+            continue
+        counts = np.bincount(slots[slots >= 0], minlength=C.N_HOSTS)
+        by_host[name] = {C.host_name(int(h)): float(counts[h] / n) for h in np.nonzero(counts)[0]}
+    return {"per_episode": per, "by_host": by_host}
 
 
 def score_stats(scores) -> dict:
@@ -137,6 +165,7 @@ def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=
     report["breakdown"] = breakdown_dict(cat(lambda c: c.reward_breakdown), cat(lambda c: c.event_breakdown),
                                          cat(lambda c: c.restore_cost))
     report["metrics"] = metrics_from(collected)
+    report["actions"] = actions_from(collected)
     report["wall_seconds"] = time.time() - t0
     if record:
         report["records"] = records_from(collected, cat(lambda c: c.score), engine="jax", source=record, seed=seed)

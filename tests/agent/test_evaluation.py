@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from acdzero_jax.envs.cc4 import constants as C
-from acdzero_jax.evaluation.protocol import compromise_intervals, metrics_from, score_stats
+from acdzero_jax.evaluation.protocol import actions_from, compromise_intervals, metrics_from, score_stats
 
 H = C.N_HOSTS
 RZA0 = int(C.SERVER0_SLOT[C.RZA])
@@ -15,7 +15,7 @@ def _traj(T=20):
     exists = np.zeros((1, T, H), bool)
     exists[:, :, [RZA0, RZA0 + 1, RZA0 + 2, RZA0 + 3]] = True
     z = lambda *s, dt=bool: np.zeros((1, T) + s, dt)  # noqa: E731
-    return {"red_any": z(H), "red_root": z(H), "exists": exists, "verb": z(5, dt=np.int32),
+    return {"red_any": z(H), "red_root": z(H), "exists": exists, "verb": z(5, dt=np.int32), "host": z(5, dt=np.int32) - 1,
             "had_red": z(5), "red_left": z(5), "impacts": z(dt=np.int32), "impacts_exec": z(dt=np.int32)}
 
 
@@ -51,6 +51,20 @@ def test_recovery_precision_and_error():
     assert m["impact_count"] == 2.0 and m["recoveries_per_episode"] == 3.0
 
 
+def test_action_counts_per_agent_and_host():
+    tr = {k: np.concatenate([v, v]) for k, v in _traj().items()}  # two episodes
+    tr["verb"][0, 2, 0], tr["host"][0, 2, 0] = C.B_RESTORE, RZA0
+    tr["verb"][0, 5, 0], tr["host"][0, 5, 0] = C.B_RESTORE, RZA0
+    tr["verb"][1, 3, 0], tr["host"][1, 3, 0] = C.B_REMOVE, RZA0 + 1
+    tr["verb"][1, 4, 2] = C.B_BLOCK  # a zone pair: counted for the agent, on no host
+    a = actions_from(tr)
+    assert a["per_episode"]["Restore|blue_agent_0"] == [2.0, 0.0]
+    assert a["per_episode"]["Remove|blue_agent_0"] == [0.0, 1.0]
+    assert a["per_episode"]["BlockTrafficZone|blue_agent_2"] == [0.0, 1.0]
+    assert a["per_episode"]["Analyse|blue_agent_4"] == [0.0, 0.0]
+    assert a["by_host"] == {"Restore": {C.host_name(RZA0): 1.0}, "Remove": {C.host_name(RZA0 + 1): 0.5}}
+
+
 def test_no_recovery_actions_and_score_stats():
     m = metrics_from(_traj())
     assert m["recovery_precision"] == 1.0 and m["recovery_error"] == 0.0 and m["mean_ttr"] == 0.0
@@ -70,8 +84,9 @@ def test_eval_of_sleep_reproduces_the_scoring_helper(tmp_path):
     out = tmp_path / "sleep.json"
     assert cc4_eval.main(["--policy", "sleep", "--episodes", "3", "--batch", "3", "--seed", "7", "--out", str(out)]) == 0
     rep = json.loads(out.read_text())
-    for k in ("score_mean", "score_std", "score_se", "scores", "episodes", "breakdown", "metrics"):
+    for k in ("score_mean", "score_std", "score_se", "scores", "episodes", "breakdown", "metrics", "actions"):
         assert k in rep
+    assert all(sum(v) == 0 for v in rep["actions"]["per_episode"].values()) and rep["actions"]["by_host"] == {}
     assert set(rep["metrics"]) >= {"clean_hosts", "non_escalated", "recovery_precision", "mean_ttr", "impact_count",
                                    "recovery_error"}
     # same episodes through the simulator's own scoring helper
