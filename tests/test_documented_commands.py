@@ -115,7 +115,7 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
 # runs the first documented command of each module (tests/test_cli.py covers training, resuming
 # and evaluation beside them); the others, mostly a compilation each, are marked slow
 # (``pytest -m slow``), like the few modules whose smallest run takes minutes.
-_LINKED = ("checkpoints", "runs", "reference", "levers", "triage", "red_teams")
+_LINKED = ("checkpoints", "runs", "reference", "levers", "triage", "red_teams", "oracle_bound")
 _SLOW_MODULES = {"experiments.bench_agent", "experiments.red_teams", "experiments.search_advantage",
                  "experiments.red_probe", "experiments.model_consistency", "experiments.oracle_bound",
                  "experiments.model_ranking"}
