@@ -176,6 +176,9 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(_opt(argv, "--episodes", 2), "--starts", 100), "--horizons", 2)
     elif name == "oracle_bound" and "--base" in argv:  # rollouts to the end: decide the last steps only
         argv = _opt(_opt(_opt(_opt(argv, "--play", 1), "--candidates", 1), "--rollouts", 1), "--from-step", 494)
+        if "--episode-range" in argv:  # a part of the one episode played
+            i = argv.index("--episode-range")
+            argv = argv[:i + 1] + ["0", "1"] + argv[i + 3:]
     elif name == "oracle_bound" and "--play" in argv:
         argv = _opt(_opt(_opt(_opt(argv, "--play", 1), "--candidates", 1), "--rollouts", 1), "--horizon", 2)
     elif name == "oracle_bound":
