@@ -25,13 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.evaluation.protocol import ACTION_VERB_NAMES as VERBS
+from acdzero_jax.evaluation.protocol import action_key
 from acdzero_jax.evaluation.stats import mean_ci
 
 PARTS = [("LWF", "LWF"), ("RIA", "RIA"), ("zone CN", "CN zone"), ("restore cost", "Restores"),
          ("phase 0", "phase 0"), ("phase 1", "phase 1"), ("phase 2", "phase 2")]
 
 
-VERBS = ("Analyse", "Remove", "Restore", "DeployDecoy", "BlockTrafficZone", "AllowTrafficZone")
 AGENT_ZONES = [[C.SUBNET_SHORT[z] for z in zones] for zones in C.BLUE_SUBNETS]  # blue_agent_i's subnets
 TOP_HOSTS = 8
 
@@ -74,9 +75,9 @@ def compare_actions(base: dict, other: dict) -> list[dict]:
     rows = []
     for a, zones in enumerate(AGENT_ZONES):
         zone = lambda per: np.sum([per[f"zone {z}"] for z in zones], axis=0)  # noqa: E731
-        row = {"agent": f"blue_agent_{a}", "zones": zones, "zone_score": mean_ci(zone(po) - zone(pb)), "verbs": {}}
+        row = {"agent": C.BLUE_AGENT_NAMES[a], "zones": zones, "zone_score": mean_ci(zone(po) - zone(pb)), "verbs": {}}
         for v in VERBS:
-            b, o = np.asarray(ab[f"{v}|blue_agent_{a}"]), np.asarray(ao[f"{v}|blue_agent_{a}"])
+            b, o = np.asarray(ab[action_key(v, a)]), np.asarray(ao[action_key(v, a)])
             row["verbs"][v] = {"base": float(b.mean()), "other": float(o.mean()), "diff": mean_ci(o - b)}
         rows.append(row)
     return rows

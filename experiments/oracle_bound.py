@@ -435,7 +435,7 @@ def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps
 
     report = {
         **report, "checkpoint": args.checkpoint, "seed": args.seed, "episodes": N,
-        "candidates": None if getattr(args, "candidates_from", "actor") == "classes" else C_, "rollouts": M,
+        "candidates": None if args.candidates_from == "classes" else C_, "rollouts": M,
         "episode_range": [lo, hi],
         "lookahead": stat(scores), keys[0]: stat(own_scores), "gain": stat(scores - own_scores),
         "changed_frac": changed / max(decisions, 1), "decisions": decisions,

@@ -34,7 +34,7 @@ INSTALL_HINT = (
     "--config-settings editable_mode=compat` plus gym==0.26.2, gymnasium, pettingzoo, networkx, pyyaml, "
     "prettytable, pygame and 'ray[rllib]' (see the README, section 'Running on the original CybORG')."
 )
-AGENTS = [f"blue_agent_{i}" for i in range(C.N_BLUE)]
+AGENTS = C.BLUE_AGENT_NAMES
 DECOY_BY_NAME = {"apache2": 0, "tomcat.exe": 1, "tomcat": 1, "haraka": 2, "vsftpd": 3}  # service / process names
 
 

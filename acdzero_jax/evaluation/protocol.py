@@ -88,6 +88,12 @@ def metrics_from(collected: dict) -> dict:
 
 
 ACTION_VERBS = (C.B_ANALYSE, C.B_REMOVE, C.B_RESTORE, C.B_DECOY, C.B_BLOCK, C.B_ALLOW)
+ACTION_VERB_NAMES = tuple(C.BLUE_VERB_NAMES[v] for v in ACTION_VERBS)
+
+
+def action_key(verb_name: str, agent: int) -> str:
+    """The key of a verb's per-episode counts for one agent in a report's ``actions.per_episode``."""
+    return f"{verb_name}|{C.BLUE_AGENT_NAMES[agent]}"
 
 
 def actions_from(collected: dict) -> dict:
@@ -102,7 +108,7 @@ def actions_from(collected: dict) -> dict:
         name = C.BLUE_VERB_NAMES[v]
         hit = verb == v  # [N, T, 5]
         for a in range(C.N_BLUE):
-            per[f"{name}|blue_agent_{a}"] = hit[..., a].sum(1).astype(float).tolist()
+            per[action_key(name, a)] = hit[..., a].sum(1).astype(float).tolist()
         slots = host[hit]
         if v in (C.B_BLOCK, C.B_ALLOW) or not slots.size:  # zone pairs: no host
             continue

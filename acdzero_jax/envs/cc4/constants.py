@@ -115,6 +115,7 @@ for _s, _targets in SERVER0_LINKS.items():
 # Agents (spec §1.6)
 # ---------------------------------------------------------------------------------------------
 N_BLUE = 5
+BLUE_AGENT_NAMES = tuple(f"blue_agent_{i}" for i in range(N_BLUE))  # the original's names
 N_RED = 6
 BLUE_SUBNETS = ((RZA,), (OZA,), (RZB,), (OZB,), (ADM, OFF, PAZ))
 RED_SUBNETS = ((CN,), (RZA,), (OZA,), (RZB,), (OZB,), (ADM, OFF, PAZ))

@@ -52,7 +52,7 @@ from acdzero_jax.envs.cc4.obs_graph import agent_graph
 from acdzero_jax.envs.cc4.scoring import episode_score
 from acdzero_jax.envs.cc4.state import BlueObservation, CC4State
 
-AGENTS = tuple(f"blue_agent_{i}" for i in range(C.N_BLUE))
+AGENTS = C.BLUE_AGENT_NAMES
 OBSERVATIONS = ("flat", "graph")
 _FLAT_VALID = jnp.asarray(np.arange(FLAT_SIZE)[None] < np.asarray(FLAT_SIZES)[:, None])  # [5, 210]
 

@@ -31,7 +31,7 @@ from acdzero_jax.envs.cc4.env import CC4Config, CC4Env
 from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZE, FLAT_SIZES, flat_observation
 from acdzero_jax.envs.cc4.wrappers import VecCC4
 
-AGENTS = tuple(f"blue_agent_{i}" for i in range(C.N_BLUE))
+AGENTS = C.BLUE_AGENT_NAMES
 REDS = C.RED_TEAMS  # fsm (FiniteStateRedAgent, official), discovery_fsm, sleep, random_select
 
 

@@ -73,7 +73,7 @@ from acdzero_jax.envs.cc4.env import CC4Config, CC4Env
 from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZES, flat_observation
 from acdzero_jax.envs.cc4.scoring import episode_score
 
-AGENTS = tuple(f"blue_agent_{i}" for i in range(C.N_BLUE))
+AGENTS = C.BLUE_AGENT_NAMES
 HANDINGS = ("mae", "raw", "fixed")
 _FILES = {0: "cmd.sh", 1: "escalate.sh"}
 # decoy kinds in ``BlueObservation.decoys`` order: (CybORG service name, process properties)
