@@ -75,11 +75,13 @@ class TriageParity:
                 self.by_agent[(i, c)] += 1
 
     def summary(self) -> dict:
+        from acdzero_jax.envs.cc4.constants import BLUE_AGENT_NAMES
+
         n = sum(self.counts.values())
         return {"decisions": n, "agree_fraction": self.counts["agree"] / n if n else float("nan"),
                 "classes": dict(self.counts.most_common()),
-                "by_agent": {f"blue_agent_{i}": {c: k for (j, c), k in sorted(self.by_agent.items()) if j == i}
-                             for i in range(5)}}
+                "by_agent": {name: {c: k for (j, c), k in sorted(self.by_agent.items()) if j == i}
+                             for i, name in enumerate(BLUE_AGENT_NAMES)}}
 
 
 def main(argv=None):
