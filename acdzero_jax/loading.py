@@ -139,6 +139,9 @@ def eval_parser(description: str = "Evaluate a checkpoint (or a reference policy
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="run folder with config.json and policy.msgpack")
     src.add_argument("--policy", choices=sorted(POLICIES), help="a reference policy")
+    src.add_argument("--ceiling", metavar="NAME",
+                     help="a ceiling: a rule set told the true red sessions, never a defender "
+                          "(acdzero_jax.envs.cc4.ceilings: perfect_detection, restore_everywhere, ...)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     add_search_args(p)
@@ -164,13 +167,25 @@ def check_eval_args(p: argparse.ArgumentParser, a):
         p.error("--episodes must be >= 1")
     if (a.blind or a.hide_analyse) and a.env != "jax":
         p.error("--blind and --hide-analyse run on the embedded simulator only (--env jax)")
+    if getattr(a, "ceiling", None):
+        from acdzero_jax.evaluation.ceiling_runner import CEILING_NAMES
+
+        if a.ceiling not in CEILING_NAMES:
+            p.error(f"--ceiling {a.ceiling!r}: unknown; choose one of {', '.join(CEILING_NAMES)}")
+        if a.blind or a.hide_analyse or a.search or a.greedy:
+            p.error("--ceiling takes none of --blind, --hide-analyse, --search, --greedy (it is a rule set told the truth)")
     check_search_args(p, a)
     return a
 
 
 def load_policy(args):
     """``(act, info, title)`` for ``--checkpoint`` / ``--policy`` with ``--search``, ``--greedy``,
-    ``--blind``...: the one loading path of every engine (``CheckpointError`` / ``ValueError``)."""
+    ``--blind``...: the one loading path of every engine (``CheckpointError`` / ``ValueError``).
+    A ``--ceiling``'s ``act(obs, truth, key)`` comes from its own runner (``info["ceiling"]``)."""
+    if getattr(args, "ceiling", None):
+        from acdzero_jax.evaluation.ceiling_runner import load_ceiling
+
+        return load_ceiling(args.ceiling)
     if args.policy:
         from acdzero_jax.envs.cc4.policies import get_policy
         from acdzero_jax.envs.cc4.rollout import policy_from_reference
@@ -208,7 +223,8 @@ def load_and_evaluate(args):
         from acdzero_jax.evaluation.engines import evaluate
 
         return evaluate(act, args.env, args.episodes, args.seed, getattr(args, "batch", 50),
-                        record=title if args.record else "", red=args.red), info, title
+                        record=title if args.record else "", red=args.red,
+                        sees_truth="ceiling" in info), info, title
     except (CheckpointError, ValueError, CybORGUnavailable) as e:
         print(f"error: {e}", file=sys.stderr)
         return None
@@ -233,7 +249,8 @@ def evaluate_and_write(args, command: str) -> int:
     report.update({"env": args.env, "seed": args.seed, "search": args.search,
                    "search_explore": args.search_explore, "search_set": list(args.search_set), "greedy": args.greedy, "blind": args.blind,
                    "hide_analyse": args.hide_analyse, "red": args.red,
-                   "source": args.checkpoint or f"policy:{args.policy}",
+                   "source": args.checkpoint or (f"ceiling:{args.ceiling}" if getattr(args, "ceiling", None)
+                                                 else f"policy:{args.policy}"),
                    "algo": info.get("algo", args.policy), "ablate": info.get("ablate", ""),
                    "command": command})
     if args.out:  # written before printing, so a report is never lost

@@ -6,12 +6,15 @@
     python -m experiments.cc4_eval --policy analyse_restore --episodes 100 --seed 12345   # reference policies
     python -m experiments.cc4_eval --checkpoint DIR --blind           # the same policy without its alerts
     python -m experiments.cc4_eval --env cyborg --checkpoint DIR --episodes 10   # on the original CybORG
+    python -m experiments.cc4_eval --ceiling perfect_detection --episodes 100 --seed 12345  # told the truth
 
 Reports mean, std, standard error, min/max of the score (sum of the first 498 step rewards per
 episode, fresh topology each episode), its breakdown by type x zone x phase (on both engines), and
 the metrics of ``acdzero_jax.evaluation.protocol`` (definitions in the README), as a printed
 table and JSON. ``--record DIR`` also writes each episode's record
-(``acdzero_jax.evaluation.episode``; one JSON per episode) for ``experiments.cc4_view``. The flags
+(``acdzero_jax.evaluation.episode``; one JSON per episode) for ``experiments.cc4_view``. A ``--ceiling``
+(``acdzero_jax.envs.cc4.ceilings``) is a rule set told the true red sessions, on either engine: what
+perfect knowledge is worth, never a defender. The flags
 and the flow live in ``acdzero_jax.loading`` (``cc4_view`` and ``red_teams`` use them too).
 """
 from __future__ import annotations

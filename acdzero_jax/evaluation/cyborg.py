@@ -13,6 +13,7 @@ import numpy as np
 
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4.state import RedTruth
 from acdzero_jax.envs.cyborg_bridge import AGENTS, RED_AGENTS, CybORGBlueView, import_cyborg, name_of, make_cyborg_env
 from acdzero_jax.evaluation.protocol import DEFENDED, breakdown_dict, compromise_intervals, score_stats
 
@@ -114,7 +115,7 @@ def host_existence(mae) -> np.ndarray:
 
 
 def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool = False, red: str = "fsm",
-                        skip_key_splits: int = 0, first: int = 0, on_episode=None):
+                        skip_key_splits: int = 0, first: int = 0, on_episode=None, sees_truth: bool = False):
     """Official protocol on CybORG (the loop of its evaluation.py) with a policy
     ``act(obs: BlueObservation, key) -> (flat actions, messages)``; per-episode results. With
     ``record``, each result also carries ``"steps"``: the per-step fields of
@@ -123,7 +124,9 @@ def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool =
     Resuming: episodes ``first..episodes-1`` only, with the policy's key advanced by
     ``skip_key_splits`` (the sum of the earlier episodes' ``"key_splits"``), give exactly the
     episodes an uninterrupted run plays (each episode resets CybORG with its own seed).
-    ``on_episode(result)`` is called after each episode (e.g. to save it)."""
+    ``on_episode(result)`` is called after each episode (e.g. to save it). ``sees_truth``: ``act(obs,
+    truth, key)`` is a ceiling, told CybORG's true red sessions (:func:`red_presence`, this metrics
+    path; the ceilings' runner only)."""
     import jax
 
     env = make_cyborg_env(seed=seed, red=red)
@@ -141,12 +144,13 @@ def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool =
         bo = view.reset(obs, info)
         rewards, red_any, red_root, exists, impacts, rec = [], [], [], [], [], []
         prev_any = np.zeros(C.N_HOSTS, bool)
+        truth = RedTruth(*red_presence(env))
         steps, topology = [], host_existence(env) if record else None
         splits = 0
         for step in range(C.EPISODE_STEPS):
             key, k = jax.random.split(key)
             splits += 1
-            actions, messages = jax.device_get(act_j(bo, k))
+            actions, messages = jax.device_get(act_j(bo, truth, k) if sees_truth else act_j(bo, k))
             sent, executing, executed = view.submit(actions)
             act_dict = {a: int(sent[i]) for i, a in enumerate(AGENTS)}
             msg_dict = {a: np.asarray(messages[i], dtype=bool) for i, a in enumerate(AGENTS)}
@@ -155,6 +159,7 @@ def run_cyborg_episodes(act, episodes: int, seed: int, log=print, record: bool =
             done = all(term.get(a, False) or trunc.get(a, False) for a in env.agents) or not env.agents
             bo = view.after_step(obs, messages, executing, executed)
             now_any, now_root = red_presence(env)
+            truth = RedTruth(now_any, now_root)
             for i in np.nonzero(executing)[0]:
                 v, h = A.ACTION_VERB[i, executed[i]], A.ACTION_HOST[i, executed[i]]
                 if v in (C.B_REMOVE, C.B_RESTORE) and h >= 0:
@@ -219,13 +224,14 @@ def cyborg_metrics(results) -> dict:
             "recoveries_per_episode": len(rec) / max(len(results), 1)}
 
 
-def evaluate_cyborg(act, episodes: int, seed: int, record: str = "", red: str = "fsm") -> dict:
+def evaluate_cyborg(act, episodes: int, seed: int, record: str = "", red: str = "fsm", sees_truth: bool = False) -> dict:
     """``cc4_eval --env cyborg``: the same JSON as on the JAX simulator (no reward breakdown), for
     the policy ``act`` that ``cc4_eval`` loaded (the one loading path of both engines); with
     ``record`` (a label), the episodes' records under ``report["records"]``."""
     import_cyborg()
     t0 = time.time()
-    results = run_cyborg_episodes(act, episodes, seed, log=lambda m: print(m, flush=True), record=bool(record), red=red)
+    results = run_cyborg_episodes(act, episodes, seed, log=lambda m: print(m, flush=True), record=bool(record), red=red,
+                                  sees_truth=sees_truth)
     report = score_stats([r["score"] for r in results])
     stack = lambda k: np.stack([r[k] for r in results])  # noqa: E731
     report["breakdown"] = breakdown_dict(stack("reward_breakdown"), stack("event_breakdown"), stack("restore_cost"))

@@ -4,18 +4,20 @@ from __future__ import annotations
 ENGINES = ("jax", "cyborg")  # the embedded simulator, the original CybORG
 
 
-def evaluate(act, engine: str, episodes: int, seed: int, batch: int = 50, record: str = "", red: str = "fsm") -> dict:
+def evaluate(act, engine: str, episodes: int, seed: int, batch: int = 50, record: str = "", red: str = "fsm",
+             sees_truth: bool = False) -> dict:
     """The report of ``act(obs, key)`` on ``engine`` (records under ``report["records"]`` when
-    ``record``, a label, is given): the same JSON on both engines."""
+    ``record``, a label, is given): the same JSON on both engines. ``sees_truth``: ``act(obs,
+    truth, key)`` is a ceiling told where red is (``acdzero_jax.evaluation.ceiling_runner`` only)."""
     if engine == "cyborg":
         from acdzero_jax.evaluation.cyborg import evaluate_cyborg
 
-        return evaluate_cyborg(act, episodes, seed, record=record, red=red)
+        return evaluate_cyborg(act, episodes, seed, record=record, red=red, sees_truth=sees_truth)
     if engine != "jax":
         raise ValueError(f"unknown engine {engine!r} (one of {ENGINES})")
     from acdzero_jax.evaluation.protocol import evaluate_jax
 
-    return evaluate_jax(act, episodes, seed, batch, record=record, red=red)
+    return evaluate_jax(act, episodes, seed, batch, record=record, red=red, sees_truth=sees_truth)
 
 
 def print_report(rep: dict, title: str):

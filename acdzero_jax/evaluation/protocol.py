@@ -151,11 +151,13 @@ def breakdown_dict(rb: np.ndarray, eb: np.ndarray, rc: np.ndarray) -> dict:
 
 
 def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=None, record: str = "",
-                 red: str = "fsm", progress: bool = True) -> dict:
+                 red: str = "fsm", progress: bool = True, sees_truth: bool = False) -> dict:
     """Official-protocol report of ``act(obs, key)`` (or ``act(params, obs, key)`` with ``params``;
     ``runner``: a compiled ``rollout.episode_runner`` to reuse). ``record``: also keep each
     episode's record (``acdzero_jax.evaluation.episode``) under ``report["records"]``, labelled with it.
-    ``red``: the red team (``CC4Config.red_team``). ``progress``: print a line per chunk."""
+    ``red``: the red team (``CC4Config.red_team``). ``progress``: print a line per chunk.
+    ``sees_truth``: ``act(obs, truth, key)`` is a ceiling, told the true red sessions (the
+    ceilings' runner only)."""
     from acdzero_jax.envs.cc4 import CC4Config, CC4Env
     from acdzero_jax.envs.cc4.rollout import run_episodes_chunked
     from acdzero_jax.evaluation.episode import collect_for_record, records_from
@@ -164,7 +166,7 @@ def evaluate_jax(act, episodes: int, seed: int, batch: int, params=None, runner=
     t0 = time.time()
     chunks = run_episodes_chunked(CC4Env(CC4Config(red_team=red)), act, seed, episodes, batch, collect=collect,
                                   log=(lambda m: print(m, flush=True)) if progress else None, params=params,
-                                  runner=runner)
+                                  runner=runner, sees_truth=sees_truth)
     cat = lambda f: np.concatenate([f(c) for c in chunks])  # noqa: E731
     collected = {key: cat(lambda c: c.collected[key]) for key in chunks[0].collected}
     report = score_stats(cat(lambda c: c.score))

@@ -41,6 +41,7 @@ import dataclasses
 import jax
 import numpy as np
 import jax.numpy as jnp
+from flax import struct
 
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
@@ -190,25 +191,23 @@ def _first_nonempty(*tiers):
     return pick
 
 
-def alert_triage_target(obs, mask, options: TriageOptions = TriageOptions()):
-    """f32[5, A]: the triage loop of the best public CC4 heuristic, written from its description.
+@struct.dataclass
+class TriageTiers:
+    """The candidate sets of ``alert_triage``'s tiers, bool[5, A] each (masked, not yet busy-gated):
+    what blue's view says could be done now, tier by tier. ``alert_triage_target`` takes the first
+    non-empty one; other rule sets (e.g. the ceilings of ``envs.cc4.ceilings``) reuse the tiers that
+    gather information (``aimed``, ``oldest``) and the decoys."""
 
-    Per idle agent, the first non-empty tier, uniform within it:
+    restore: jax.Array  # hosts whose last Analyse found escalate.sh (root)
+    remove: jax.Array  # hosts whose last Analyse found cmd.sh alone, not Removed since
+    aimed: jax.Array  # Analyse of hosts with an alert since their last Analyse
+    decoy: jax.Array  # DeployDecoy on a host without one, the most recently analysed first
+    oldest: jax.Array  # Analyse of the host analysed longest ago
 
-    1. **Restore** the hosts whose last Analyse found ``escalate.sh`` (root; a Remove cannot kill
-       it), and with ``options.decoy_alarm`` those where a Haraka decoy saw a connection;
-    2. **Remove** the hosts whose last Analyse found ``cmd.sh`` alone and that were not Removed
-       since (``obs.last_removed`` < ``obs.last_analysed``): Remove kills the shell but leaves the
-       file, so a later Analyse that finds it again queues another Remove;
-    3. **Analyse** the hosts with an alert (process creation or connection) since their last
-       Analyse, servers first;
-    4. **DeployDecoy** on a host without a decoy, the most recently analysed first;
-    5. **Analyse** the host analysed longest ago (the round-robin of ``analyse_restore_target``).
 
-    A busy agent's target is its Sleep. Everything it reads is blue's own view: what its Analyses
-    returned and when, when it Removed, the decoys it placed and the alerts it was shown. No host
-    identity beyond server / user, so the order within a tier is uniform.
-    """
+def triage_tiers(obs, mask, options: TriageOptions = TriageOptions()) -> TriageTiers:
+    """The tiers of :func:`alert_triage_target` under ``options`` (a rule switched off leaves its
+    tier empty)."""
     found_cmd, found_esc = obs.found_cmd[_HOST], obs.found_esc[_HOST]  # [5, A]
     last_analysed, last_removed = obs.last_analysed[_HOST], obs.last_removed[_HOST]
     restore_due = found_esc | (found_cmd & (not options.remove))
@@ -232,10 +231,39 @@ def alert_triage_target(obs, mask, options: TriageOptions = TriageOptions()):
         decoy = jnp.zeros_like(decoy)
     recent = jnp.where(decoy, last_analysed, -2)
     decoy = decoy & (recent == recent.max(-1, keepdims=True))
-    pick = _first_nonempty(restore, remove, aimed & _ON_SERVER, aimed, decoy, oldest)
+    return TriageTiers(restore=restore, remove=remove, aimed=aimed, decoy=decoy, oldest=oldest)
+
+
+def first_tier(obs, *tiers):
+    """f32[5, A]: per idle agent, uniform over the first non-empty tier (bool[5, A] each); a busy
+    agent, or one with every tier empty, Sleeps."""
+    pick = _first_nonempty(*tiers)
     sleep_1h = jnp.arange(A.MAX_ACTIONS)[None] == _SLEEP[:, None]
     pick = jnp.where(pick.any(-1, keepdims=True) & ~obs.busy[:, None], pick, sleep_1h)
     return pick / pick.sum(-1, keepdims=True)
+
+
+def alert_triage_target(obs, mask, options: TriageOptions = TriageOptions()):
+    """f32[5, A]: the triage loop of the best public CC4 heuristic, written from its description.
+
+    Per idle agent, the first non-empty tier, uniform within it (:func:`triage_tiers`):
+
+    1. **Restore** the hosts whose last Analyse found ``escalate.sh`` (root; a Remove cannot kill
+       it), and with ``options.decoy_alarm`` those where a Haraka decoy saw a connection;
+    2. **Remove** the hosts whose last Analyse found ``cmd.sh`` alone and that were not Removed
+       since (``obs.last_removed`` < ``obs.last_analysed``): Remove kills the shell but leaves the
+       file, so a later Analyse that finds it again queues another Remove;
+    3. **Analyse** the hosts with an alert (process creation or connection) since their last
+       Analyse, servers first;
+    4. **DeployDecoy** on a host without a decoy, the most recently analysed first;
+    5. **Analyse** the host analysed longest ago (the round-robin of ``analyse_restore_target``).
+
+    A busy agent's target is its Sleep. Everything it reads is blue's own view: what its Analyses
+    returned and when, when it Removed, the decoys it placed and the alerts it was shown. No host
+    identity beyond server / user, so the order within a tier is uniform.
+    """
+    t = triage_tiers(obs, mask, options)
+    return first_tier(obs, t.restore, t.remove, t.aimed & _ON_SERVER, t.aimed, t.decoy, t.oldest)
 
 
 def _sample(target, mask, key):

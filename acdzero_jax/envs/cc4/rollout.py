@@ -17,6 +17,7 @@ from flax import struct
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.env import CC4Env
 from acdzero_jax.envs.cc4.scoring import episode_score
+from acdzero_jax.envs.cc4.state import red_truth
 
 ActFn = Callable[[Any, jax.Array], tuple[jax.Array, jax.Array]]
 
@@ -67,7 +68,7 @@ def unanalysed(act: ActFn) -> ActFn:
 
 def run_episodes_chunked(env: CC4Env, act, seed: int, n_episodes: int, batch: int,
                          collect: Callable | None = None, log: Callable[[str], None] | None = print,
-                         params: Any = None, runner: Callable | None = None):
+                         params: Any = None, runner: Callable | None = None, sees_truth: bool = False):
     """``run_episodes`` in chunks of ``batch`` parallel episodes (bounded memory), on the host.
 
     With ``params``, ``act(params, obs, key)`` takes them as an argument (one compilation for any
@@ -77,7 +78,7 @@ def run_episodes_chunked(env: CC4Env, act, seed: int, n_episodes: int, batch: in
     import time
 
     if runner is None:
-        runner = episode_runner(env, act, collect, with_params=params is not None)
+        runner = episode_runner(env, act, collect, with_params=params is not None, sees_truth=sees_truth)
     call = (lambda k, n: runner(params, k, n)) if params is not None else runner
     chunks, done, t0 = [], 0, time.time()
     for k in jax.random.split(jax.random.key(seed), (n_episodes + batch - 1) // batch):
@@ -89,18 +90,26 @@ def run_episodes_chunked(env: CC4Env, act, seed: int, n_episodes: int, batch: in
     return chunks
 
 
-def episode_runner(env: CC4Env, act, collect: Callable | None = None, with_params: bool = False):
+def episode_runner(env: CC4Env, act, collect: Callable | None = None, with_params: bool = False,
+                   sees_truth: bool = False):
     """Jitted ``(key, n) -> EpisodeResults`` (or ``(params, key, n)`` with ``with_params``)."""
     if with_params:
         return jax.jit(lambda p, k, n: run_episodes(env, lambda o, kk: act(p, o, kk), k, n, collect=collect),
                        static_argnums=2)
-    return jax.jit(lambda k, n: run_episodes(env, act, k, n, collect=collect), static_argnums=1)
+    return jax.jit(lambda k, n: run_episodes(env, act, k, n, collect=collect, sees_truth=sees_truth),
+                   static_argnums=1)
 
 
 def run_episodes(env: CC4Env, act: ActFn, key: jax.Array, n_episodes: int,
-                 collect: Callable | None = None) -> EpisodeResults:
-    """Play ``n_episodes`` episodes in parallel. Jit-compatible (``n_episodes`` static)."""
+                 collect: Callable | None = None, sees_truth: bool = False) -> EpisodeResults:
+    """Play ``n_episodes`` episodes in parallel. Jit-compatible (``n_episodes`` static).
+
+    ``sees_truth``: ``act(obs, truth, key)`` is also told where red really is
+    (:class:`~acdzero_jax.envs.cc4.state.RedTruth` of the last step) -- the ceilings' runner only
+    (``acdzero_jax.evaluation.ceiling_runner``); a defender never is."""
     T = env.config.episode_length
+    decide = (lambda ts, k: act(ts.observation, red_truth(ts.extras), k)) if sees_truth else (
+        lambda ts, k: act(ts.observation, k))
 
     def one(key):
         k_reset, k_run = jax.random.split(key)
@@ -109,7 +118,7 @@ def run_episodes(env: CC4Env, act: ActFn, key: jax.Array, n_episodes: int,
         def body(carry, k):
             state, ts, rb, eb, rc = carry
             k_act, k_env = jax.random.split(k)
-            actions, messages = act(ts.observation, k_act)
+            actions, messages = decide(ts, k_act)
             state, ts = env.step(state, actions, messages, k_env)
             info = ts.extras
             rb = rb.at[info.phase].add(info.reward_by_type)

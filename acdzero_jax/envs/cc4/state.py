@@ -293,6 +293,21 @@ class StepInfo:
 
 
 @struct.dataclass
+class RedTruth:
+    """Where red really is, per host slot, at the end of the last step: the true state a ceiling
+    (``envs.cc4.ceilings``) is told beside blue's view. Never an input of a defender; the metrics
+    and the ceilings' own runners make it (:func:`red_truth` here, the CybORG metrics path there)."""
+
+    red_any: chex.Array  # bool[H]: >= 1 red session (any privilege)
+    red_root: chex.Array  # bool[H]: >= 1 privileged red session
+
+
+def red_truth(info: StepInfo) -> RedTruth:
+    """The simulator's :class:`RedTruth` from a step's diagnostics."""
+    return RedTruth(red_any=info.host_red_user | info.host_red_root, red_root=info.host_red_root)
+
+
+@struct.dataclass
 class TimeStep:
     """Jumanji-style timestep. ``reward`` is the team reward, identical for all five agents."""
 
