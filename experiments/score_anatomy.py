@@ -25,10 +25,13 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from acdzero_jax.envs.cc4 import constants as C
 
 ROOT = Path(__file__).resolve().parents[1]
 HQ = ("PAZ", "ADM", "OFF")
+BASELINES = ("`alert_triage`", "ceiling `perfect_detection`")  # the paired columns
 DEFENDED_ZONES = ("HQ", "RZA", "OZA", "RZB", "OZB")
 PARTS = ("CN floor", "Restore", *(f"RIA {z}" for z in DEFENDED_ZONES), "LWF", "ASF")
 CEILING_NAMES = ("perfect_detection", "perfect_detection-decoys2", "perfect_detection-decoys4",
@@ -62,6 +65,7 @@ def anatomy(report: dict) -> dict:
         parts[ty] = sum(z(ty, q) for q in C.SUBNET_SHORT if q != "CN")
     parts["other"] = z("RIA", "INET")
     return {"score": float(report["score_mean"]), "se": float(report.get("score_se", 0.0)),
+            "scores": [float(x) for x in report.get("scores", [])],
             "episodes": int(report.get("episodes", len(report.get("scores", [])))),
             "seed": report.get("seed"), "parts": parts, "sum_of_parts": sum(parts.values())}
 
@@ -93,7 +97,19 @@ def build(rows=ROWS, strict: bool = False) -> dict:
                "cyborg": anatomy(cy) if cy is not None and "by_type_zone" in cy.get("breakdown", {}) else None,
                "cyborg_report": cyborg_path if cy is not None else None}
         out.append(row)
-    return {"rows": out, "missing": missing}
+    bases = {b: next((r for r in out if r["label"] == b), None) for b in BASELINES}
+    for r in out:  # paired over the same episodes of the same seed (ours: one topology and red per episode)
+        r["paired"] = {b: paired(r["ours"], base["ours"]) if base is not None and base is not r else None
+                       for b, base in bases.items()}
+    return {"rows": out, "missing": missing, "baselines": list(BASELINES)}
+
+
+def paired(a: dict, b: dict) -> dict | None:
+    """``a - b`` over the same episodes (mean, standard error), or None if they are not the same episodes."""
+    if a["seed"] != b["seed"] or len(a["scores"]) != len(b["scores"]) or not a["scores"]:
+        return None
+    d = np.asarray(a["scores"]) - np.asarray(b["scores"])
+    return {"mean": float(d.mean()), "se": float(d.std(ddof=1) / np.sqrt(len(d))), "n": int(len(d))}
 
 
 def _cell(a: dict | None, part: str) -> str:
@@ -101,18 +117,22 @@ def _cell(a: dict | None, part: str) -> str:
 
 
 def markdown(result: dict) -> str:
-    head = "| policy | engine (episodes) | score | " + " | ".join(PARTS) + " |"
-    lines = [head, "|" + "---|" * (3 + len(PARTS))]
+    head = "| policy | engine (episodes) | score | " + "".join(f"- {b}, paired | " for b in BASELINES) + " | ".join(PARTS) + " |"
+    lines = [head, "|" + "---|" * (3 + len(BASELINES) + len(PARTS))]
     for r in result["rows"]:
         for engine in ("ours", "cyborg"):
             a = r[engine]
             if a is None:
                 continue
             name = r["label"] if engine == "ours" else ""
+            vs = [r["paired"][b] if engine == "ours" else None for b in BASELINES]
+            vs = "".join("| " if d is None else f"{d['mean']:+.1f} +- {d['se']:.1f} | " for d in vs)
             lines.append(f"| {name} | {'ours' if engine == 'ours' else 'CybORG'} ({a['episodes']}) | "
-                         f"{a['score']:.1f} +- {a['se']:.1f} | " + " | ".join(_cell(a, p) for p in PARTS) + " |")
+                         f"{a['score']:.1f} +- {a['se']:.1f} | {vs}" + " | ".join(_cell(a, p) for p in PARTS) + " |")
     text = ["Seed 12345. Parts are means per episode over the 499 executed steps; the score is the official one",
-            "(first 498 steps), +- its standard error over episodes. RIA: red impacts charged to the zone; HQ = PAZ + ADM",
+            "(first 498 steps), +- its standard error over episodes; the paired columns are the differences from",
+            "alert_triage and from the perfect_detection ceiling over the same 100 episodes (ours: the same topology",
+            "and keys per episode). RIA: red impacts charged to the zone; HQ = PAZ + ADM",
             "+ OFF; LWF / ASF: green's failed local work / service access over every defended zone (none is",
             "charged to CN after phase 0). Ceilings are told the true red sessions and are never defenders.", "",
             *lines, "", "Reports:", ""]

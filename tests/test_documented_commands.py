@@ -227,6 +227,10 @@ def miniature(module, argv, run_dir):
             argv = _opt(argv, "--baseline", os.path.join(ROOT, "results", "bench_guard.json"))
     elif name == "bench_agent":
         argv = argv + ["--quick"]
+    elif name == "policy_search":  # one generation of three vectors on two episodes, validated on two
+        for flag, v in (("--generations", 1), ("--population", 3), ("--elite", 1), ("--episodes", 2),
+                        ("--chunk", 3), ("--val-episodes", 2)):
+            argv = _opt(argv, flag, v)
     elif name == "archive_run":  # on a copy: the tiny run keeps its snapshots for the other commands
         copy = os.path.join(os.path.dirname(str(run_dir)), "archived")
         if os.path.isdir(str(run_dir)) and not os.path.exists(copy):
@@ -307,6 +311,10 @@ def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monk
             if "--preset" not in fresh:
                 fresh = ["--preset", "smoke"] + fresh
             assert importlib.import_module(module).main(fresh) == 0
+    if module == "experiments.policy_search" and "--resume" in mini:  # a search of its own to resume
+        out = mini[mini.index("--out") + 1]
+        if not os.path.exists(os.path.join(out, "state.json")):
+            assert importlib.import_module(module).main([x for x in mini if x != "--resume"]) == 0
     if module == "experiments.cc4_view" and "--record" in mini:  # the record the README makes first
         rec = mini[mini.index("--record") + 1]
         if not os.path.exists(rec):

@@ -32,6 +32,25 @@ def test_alert_triage_is_a_point_of_the_family(visited):
     np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), atol=1e-6)
 
 
+
+def test_scores_are_the_weighted_features(visited):
+    """The per-host tables ``rule_scores`` gathers from are the definition ``features`` spells out,
+    for any weights: the score is ``features @ weights`` on every candidate, -inf elsewhere."""
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), visited)
+    draws = rules.triage_params() + np.random.default_rng(0).normal(0, 30, (4, rules.N_PARAMS)).astype(np.float32)
+    draws[:, rules.INDEX["max_decoys"]] = [0, 1, 2, 4]
+
+    def both(p, o):
+        return (rules.rule_scores(p, o, o.action_mask), rules.features(o, o.action_mask) @ p[:len(rules.FEATURES)],
+                rules.candidates(o, o.action_mask, p))
+
+    for p in draws:
+        fast, slow, cand = jax.jit(jax.vmap(lambda o: both(jnp.asarray(p), o)))(flat)
+        fast, slow, cand = map(np.asarray, (fast, slow, cand))
+        assert cand.any() and (~cand).any()
+        assert np.isneginf(fast[~cand]).all()
+        np.testing.assert_allclose(fast[cand], slow[cand], rtol=1e-5, atol=1e-3)
+
 def _obs():
     _, ts = CC4Env().reset(jax.random.key(0))
     obs = ts.observation

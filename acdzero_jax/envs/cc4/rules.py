@@ -67,14 +67,9 @@ INDEX = {n: i for i, n in enumerate(NAMES)}
 _VALID = ~np.asarray(A.ACTION_IS_PADDING)
 _V = np.asarray(A.ACTION_VERB)
 _is = lambda verb: jnp.asarray((_V == verb) & _VALID)  # noqa: E731
-_RESTORE, _REMOVE, _ANALYSE, _DECOY = _is(C.B_RESTORE), _is(C.B_REMOVE), _is(C.B_ANALYSE), _is(C.B_DECOY)
-_BLOCK, _ALLOW, _SLEEP_V = _is(C.B_BLOCK), _is(C.B_ALLOW), _is(C.B_SLEEP)
 _HOST = jnp.asarray(np.maximum(A.ACTION_HOST, 0))
-_SERVER = jnp.asarray(C.HOST_IS_SERVER[np.maximum(A.ACTION_HOST, 0)] & (A.ACTION_HOST >= 0))
-_OZ = jnp.asarray(np.isin(C.HOST_SUBNET[np.maximum(A.ACTION_HOST, 0)], (C.OZA, C.OZB)) & (A.ACTION_HOST >= 0))
 _TO = jnp.asarray(np.maximum(A.ACTION_PAIR_TO, 0))
 _FROM = jnp.asarray(np.maximum(A.ACTION_PAIR_FROM, 0))
-_FROM_CN = jnp.asarray(A.ACTION_PAIR_FROM == C.CN)
 _GREEN_USES = jnp.asarray(C.GREEN_DEST | C.GREEN_DEST.transpose(0, 2, 1))  # [phase, a, b]: green talks a <-> b
 
 
@@ -88,57 +83,102 @@ class RuleDefender:
         return rule_policy(self.params, obs, mask, key)
 
 
-def features(obs, mask) -> jax.Array:
-    """f32[5, A, F]: :data:`FEATURES` of every action of every agent (0 where masked)."""
-    found_cmd, found_esc = obs.found_cmd[_HOST], obs.found_esc[_HOST]
-    la, lr = obs.last_analysed[_HOST], obs.last_removed[_HOST]
+# Each feature belongs to one verb and is a value per host (Restore, Remove, Analyse, DeployDecoy)
+# or per zone pair (Block, Allow); the score of an action is then one gather from a small table
+# (verb x host, verb x pair) of weighted sums -- the same value as ``features(obs, mask) @ weights``
+# at a fraction of its cost (``policy_search`` plays populations of these).
+_VERBS = (C.B_RESTORE, C.B_REMOVE, C.B_ANALYSE, C.B_DECOY, C.B_BLOCK, C.B_ALLOW, C.B_SLEEP)
+FEATURE_VERB = {n: v for v, names in {
+    C.B_RESTORE: ("restore_esc", "restore_cmd"), C.B_REMOVE: ("remove_cmd", "remove_again"),
+    C.B_ANALYSE: ("analyse", "analyse_fresh", "analyse_fresh_proc", "analyse_fresh_server", "analyse_fresh_oz",
+                  "analyse_alert_age", "analyse_age", "analyse_after_remove"),
+    C.B_DECOY: ("decoy", "decoy_more", "decoy_server", "decoy_oz", "decoy_recent"),
+    C.B_BLOCK: ("block_unused", "block_cn_unused"), C.B_ALLOW: ("allow_used",), C.B_SLEEP: ("sleep",)}.items()
+    for n in names}
+_SERVER_H = jnp.asarray(C.HOST_IS_SERVER)
+_OZ_H = jnp.asarray(np.isin(C.HOST_SUBNET, (C.OZA, C.OZB)))
+_CN_FROM = jnp.asarray(np.arange(C.N_SUBNETS)[:, None] == C.CN)  # [from, to]
+
+
+def _tables(obs, max_decoys) -> tuple[dict, dict, dict]:
+    """Blue's view as per-host and per-pair values: (features {name: f32[H] or f32[S, S]},
+    candidates {verb: bool[H] or bool[S, S]}, shared {name: f32[H]} for the two recover features)."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     t = obs.t.astype(jnp.float32)
-    proc_fresh = ((obs.last_proc >= 0) & (obs.last_proc >= obs.last_analysed))[_HOST]
-    net_fresh = ((obs.last_net >= 0) & (obs.last_net >= obs.last_analysed))[_HOST]
-    fresh = proc_fresh | net_fresh
-    alert = jnp.maximum(obs.last_proc, obs.last_net)[_HOST].astype(jnp.float32)
-    cmd_only = found_cmd & ~found_esc
+    la, lr = obs.last_analysed, obs.last_removed
+    found = obs.found_cmd | obs.found_esc
+    cmd_only = obs.found_cmd & ~obs.found_esc
     removed_since = lr >= la
-    n_decoys = obs.decoys.sum(-1)[_HOST]
-    blocked = obs.blocks[_FROM, _TO]
-    used = _GREEN_USES[obs.phase][_FROM, _TO]
-    recover = (_RESTORE | _REMOVE) & (found_cmd | found_esc)
-    analyse, decoy = mask & _ANALYSE, mask & _DECOY
+    proc_fresh = (obs.last_proc >= 0) & (obs.last_proc >= la)
+    fresh = proc_fresh | ((obs.last_net >= 0) & (obs.last_net >= la))
+    alert = jnp.maximum(obs.last_proc, obs.last_net).astype(jnp.float32)
+    n_decoys = obs.decoys.sum(-1)
+    used = _GREEN_USES[obs.phase]
+    unused_open = ~used & ~obs.blocks
     f = {
-        "restore_esc": _RESTORE & found_esc, "restore_cmd": _RESTORE & cmd_only,
-        "remove_cmd": _REMOVE & cmd_only & ~removed_since, "remove_again": _REMOVE & cmd_only & removed_since,
-        "recover_server": recover & _SERVER, "recover_oz": recover & _OZ,
-        "analyse": analyse, "analyse_fresh": analyse & fresh, "analyse_fresh_proc": analyse & proc_fresh,
-        "analyse_fresh_server": analyse & fresh & _SERVER, "analyse_fresh_oz": analyse & fresh & _OZ,
-        "analyse_alert_age": jnp.where(analyse & fresh, (t - alert) / 10.0, 0.0),
-        "analyse_age": jnp.where(analyse & ~fresh, (t - la.astype(jnp.float32)) / 100.0, 0.0),
-        "analyse_after_remove": analyse & removed_since & (lr >= 0),
-        "decoy": decoy, "decoy_more": decoy & (n_decoys > 0), "decoy_server": decoy & _SERVER,
-        "decoy_oz": decoy & _OZ, "decoy_recent": jnp.where(decoy, la.astype(jnp.float32) / 500.0, 0.0),
-        "block_unused": _BLOCK & ~used & ~blocked & ~_FROM_CN, "block_cn_unused": _BLOCK & ~used & ~blocked & _FROM_CN,
-        "allow_used": _ALLOW & used & blocked, "sleep": _SLEEP_V,
+        "restore_esc": obs.found_esc, "restore_cmd": cmd_only,
+        "remove_cmd": cmd_only & ~removed_since, "remove_again": cmd_only & removed_since,
+        "analyse": jnp.ones_like(found), "analyse_fresh": fresh, "analyse_fresh_proc": proc_fresh,
+        "analyse_fresh_server": fresh & _SERVER_H, "analyse_fresh_oz": fresh & _OZ_H,
+        "analyse_alert_age": jnp.where(fresh, (t - alert) / 10.0, 0.0),
+        "analyse_age": jnp.where(~fresh, (t - la.astype(jnp.float32)) / 100.0, 0.0),
+        "analyse_after_remove": removed_since & (lr >= 0),
+        "decoy": jnp.ones_like(found), "decoy_more": n_decoys > 0, "decoy_server": _SERVER_H, "decoy_oz": _OZ_H,
+        "decoy_recent": la.astype(jnp.float32) / 500.0,
+        "block_unused": unused_open & ~_CN_FROM, "block_cn_unused": unused_open & _CN_FROM,
+        "allow_used": used & obs.blocks, "sleep": jnp.ones(()),
     }
-    return jnp.stack([jnp.asarray(f[n], jnp.float32) * mask for n in FEATURES], -1)
+    cand = {C.B_RESTORE: found, C.B_REMOVE: cmd_only, C.B_ANALYSE: jnp.ones_like(found),
+            C.B_DECOY: n_decoys < max_decoys, C.B_BLOCK: unused_open, C.B_ALLOW: used & obs.blocks,
+            C.B_SLEEP: jnp.ones((), bool)}
+    shared = {"recover_server": f32(found & _SERVER_H), "recover_oz": f32(found & _OZ_H)}
+    return {n: f32(v) for n, v in f.items()}, cand, shared
+
+
+def _gather(per_verb: dict, dtype, fill) -> jax.Array:
+    """[5, A]: each action's entry of ``per_verb`` {verb: [H] (host verbs) | [S, S] (pairs) | []}."""
+    out = jnp.full(_V.shape, fill, dtype)
+    for verb, table in per_verb.items():
+        table = jnp.asarray(table, dtype)
+        value = (table[_FROM, _TO] if table.ndim == 2 else table[_HOST] if table.ndim == 1
+                 else jnp.broadcast_to(table, _V.shape))
+        out = jnp.where(_is(verb), value, out)
+    return out
+
+
+def features(obs, mask) -> jax.Array:
+    """f32[5, A, F]: :data:`FEATURES` of every action of every agent (0 where masked) -- the
+    definition the scores of :func:`rule_target` are the weighted sum of."""
+    f, _, shared = _tables(obs, 0.0)
+    cols = [_gather({C.B_RESTORE: shared[n], C.B_REMOVE: shared[n]} if n in shared else {FEATURE_VERB[n]: f[n]},
+                    jnp.float32, 0.0) for n in FEATURES]
+    return jnp.stack(cols, -1) * mask[..., None]
 
 
 def candidates(obs, mask, params) -> jax.Array:
     """bool[5, A]: the actions a rule considers at all (an action of one of its rules; decoys only
     on hosts with fewer than ``max_decoys``)."""
-    max_decoys = jnp.round(jnp.clip(params[INDEX["max_decoys"]], 0.0, 4.0))
-    n_decoys = obs.decoys.sum(-1)[_HOST]
-    f = features(obs, mask)
-    rules = sum(f[..., INDEX[n]] for n in ("restore_esc", "restore_cmd", "remove_cmd", "remove_again", "analyse",
-                                           "block_unused", "block_cn_unused", "allow_used", "sleep"))
-    return mask & ((rules > 0) | (_DECOY & (n_decoys < max_decoys)))
+    _, cand, _ = _tables(obs, jnp.round(jnp.clip(params[INDEX["max_decoys"]], 0.0, 4.0)))
+    return mask & _gather(cand, bool, False)
+
+
+def rule_scores(params, obs, mask) -> jax.Array:
+    """f32[5, A]: each candidate's score (``features(obs, mask) @ params[:F]``), -inf elsewhere."""
+    f, cand, shared = _tables(obs, jnp.round(jnp.clip(params[INDEX["max_decoys"]], 0.0, 4.0)))
+    w = {n: params[INDEX[n]] for n in FEATURES}
+    recover = sum(w[n] * shared[n] for n in shared)
+    per_verb = {v: sum(w[n] * f[n] for n in FEATURES if FEATURE_VERB.get(n) == v) for v in _VERBS}
+    per_verb[C.B_RESTORE] = per_verb[C.B_RESTORE] + recover
+    per_verb[C.B_REMOVE] = per_verb[C.B_REMOVE] + recover
+    ok = mask & _gather(cand, bool, False)
+    return jnp.where(ok, _gather(per_verb, jnp.float32, 0.0), -jnp.inf)
 
 
 def rule_target(params, obs, mask) -> jax.Array:
     """f32[5, A]: the defender's choice as a distribution: uniform over its highest-scoring
     candidates; a busy agent Sleeps."""
-    scores = features(obs, mask) @ params[:len(FEATURES)]
-    cand = candidates(obs, mask, params)
-    scores = jnp.where(cand, scores, -jnp.inf)
-    best = cand & (scores >= scores.max(-1, keepdims=True))
+    scores = rule_scores(params, obs, mask)
+    best = jnp.isfinite(scores) & (scores >= scores.max(-1, keepdims=True))
     sleep_1h = jnp.arange(A.MAX_ACTIONS)[None] == jnp.asarray(A.SLEEP_INDEX)[:, None]
     pick = jnp.where(obs.busy[:, None] | ~best.any(-1, keepdims=True), sleep_1h, best)
     return pick / pick.sum(-1, keepdims=True)
