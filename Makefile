@@ -40,25 +40,25 @@ test-parallel: $(STAMP)
 
 # a few minutes on 2 cores: the headline configurations (bench-full: every configuration, ~45 min on 2 cores)
 bench: $(STAMP)
-	$(PY) -m experiments.bench_env --batches 1 2048 --out results/bench_env_quick.json
-	$(PY) -m experiments.bench_agent --quick --out results/bench_agent_quick.json
+	$(PY) -m experiments.bench.env --batches 1 2048 --out results/bench_env_quick.json
+	$(PY) -m experiments.bench.agent --quick --out results/bench_agent_quick.json
 
 # the working tree's simulator against the baseline revision named in results/bench_guard.json, timed
 # in alternating processes on this machine; fails if more than 15 % slower (the paired ratio's CI below 1).
-# After an intended speed change, commit, then `$(PY) -m experiments.bench_guard --update`.
+# After an intended speed change, commit, then `$(PY) -m experiments.bench.guard --update`.
 # Unpinned, on every core, as users run the simulator; GUARD_PIN="taskset -c 1" pins both sides to one core.
 GUARD_PIN ?=
 bench-guard: $(STAMP)
-	$(GUARD_PIN) $(PY) -m experiments.bench_guard --out results/bench_guard_last.json
+	$(GUARD_PIN) $(PY) -m experiments.bench.guard --out results/bench_guard_last.json
 
 bench-full: $(STAMP)
-	$(PY) -m experiments.bench_env --out results/bench_env.json
-	$(PY) -m experiments.bench_agent --out results/bench_agent.json
+	$(PY) -m experiments.bench.env --out results/bench_env.json
+	$(PY) -m experiments.bench.agent --out results/bench_agent.json
 
 calibrate: $(STAMP)
-	$(PY) -m experiments.cc4_calibrate --policy sleep --episodes 200 --out results/calibrate_sleep.json
-	$(PY) -m experiments.cc4_calibrate --policy random --episodes 200 --out results/calibrate_random.json
-	$(PY) -m experiments.cc4_calibrate --policy random_unmasked --episodes 200 --out results/calibrate_random_unmasked.json
+	$(PY) -m experiments.studies.cc4_calibrate --policy sleep --episodes 200 --out results/calibrate_sleep.json
+	$(PY) -m experiments.studies.cc4_calibrate --policy random --episodes 200 --out results/calibrate_random.json
+	$(PY) -m experiments.studies.cc4_calibrate --policy random_unmasked --episodes 200 --out results/calibrate_random_unmasked.json
 
 clean-venv:
 	rm -rf $(VENV)

@@ -89,7 +89,7 @@ class CapacityConfig:
             raise ValueError(f"CapacityConfig.update_overflow must be 'drop' or 'full', got {self.update_overflow!r}")
 
 
-TEACHERS = ("analyse_oldest_restore", "analyse_alerted_restore", "alert_triage")  # policies.TEACHER_TARGETS
+TEACHERS = ("analyse_oldest_restore", "analyse_alerted_restore", "alert_triage", "tuned_triage")  # policies.TEACHER_TARGETS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -301,7 +301,7 @@ TRAIN_PRESETS["cpu-long-teacher"] = dataclasses.replace(
 # reads the alerts (``aux.teacher`` "analyse_alerted_restore": it Analyses first the hosts with an
 # alert its last Analyse has not seen) and a floor of 0.25 under the teacher's weight, so that PPO
 # stays anchored to it. Steady at the loop's level for the whole run; its policy is the snapshot
-# chosen on a validation seed (``cc4_train --validate``, ``experiments.time_to_score``), its best
+# chosen on a validation seed (``cc4_train --validate``, ``experiments.tables.time_to_score``), its best
 # seed at `results/checkpoints/strong-seed0`.
 TRAIN_PRESETS["strong"] = dataclasses.replace(
     TRAIN_PRESETS["cpu-long-probe"], aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0, teacher_coef=1.0,

@@ -59,6 +59,26 @@ def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None 
     return functools.partial(act, params), info
 
 
+REFERENCE_FILE = "reference.json"  # a submission's policy/ folder naming a reference policy instead of a run
+
+
+def load_submission_act(policy_dir: str | Path):
+    """``(act(obs, key), info)`` for a CC4 submission's ``policy/`` folder: a trained run's files
+    (``build_submission --checkpoint``), or ``reference.json`` naming a reference policy
+    (``build_submission --policy NAME``; blue's view only, like every reference policy)."""
+    ref = Path(policy_dir) / REFERENCE_FILE
+    if not ref.exists():
+        return load_act(policy_dir)
+    from acdzero_jax.envs.cc4.policies import get_policy
+    from acdzero_jax.envs.cc4.rollout import policy_from_reference
+
+    try:
+        name = json.loads(ref.read_text())["policy"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise ckpt.CheckpointError(f"{ref}: expected {{\"policy\": NAME}} ({e})") from e
+    return policy_from_reference(get_policy(name)), {"policy": name}
+
+
 def load_policy_fn(run_dir: str | Path, search: bool = False, expect_algo: str | None = None, greedy: bool = False,
                    search_explore: bool = False, search_set: tuple[str, ...] = ()):
     """``(act(params, obs, key), params, info)``: :func:`load_act` with the parameters as an argument,

@@ -13,7 +13,7 @@ uninterrupted run. ``--init-from RUN`` starts a new run (its own configuration, 
 optimiser) from another run's parameters, for fine-tuning; a head that the new configuration adds
 starts from its initialisation. ``--snapshot-every N`` also keeps the policy every N updates in
 ``snapshots/uNNNNNN/`` (each a run folder that ``cc4_eval --checkpoint`` and
-``experiments.time_to_score`` read; ``policy.json`` records its env-steps and training seconds).
+``experiments.tables.time_to_score`` read; ``policy.json`` records its env-steps and training seconds).
 
 A non-finite loss, gradient norm or parameter stops the run at once with exit status 3 and a
 message naming the update and the offending metric; nothing from that update is saved, so the last
@@ -217,7 +217,7 @@ class Validator:
     """Scores each snapshot as it is written: the official protocol (actor, sampling) on ``episodes``
     episodes of the validation seed, one compilation for the run (the parameters are an argument).
     Appends ``{snapshot, update, env_steps, train_seconds, score, score_se, episodes, seed}`` to
-    ``validation.jsonl``, the rows ``experiments.time_to_score`` would compute for the same seed, and
+    ``validation.jsonl``, the rows ``experiments.tables.time_to_score`` would compute for the same seed, and
     keeps the best row so far in ``validation_best.json`` (the snapshot to deploy)."""
 
     def __init__(self, out: Path, episodes: int, seed: int, start_update: int):

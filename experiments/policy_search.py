@@ -145,7 +145,8 @@ def generation(state: dict, a, scorer) -> dict:
 def validate(state: dict, a) -> dict:
     """The final choice: candidates on ``--val-episodes`` of ``--val-seed`` beside alert_triage."""
     final = {"generation": state["generation"], "params": state["mean"], "train_score": None, "role": "final mean"}
-    picks = [final] + [m for m in state.get("means", []) if m["generation"] % 10 == 0] + state["hall"][:10]
+    picks = [final] + [{**m, "role": "generation mean"} for m in state.get("means", []) if m["generation"] % 10 == 0] \
+        + state["hall"][:10]
     uniq = list({json.dumps(np.round(p["params"], 6).tolist()): p for p in picks}.values())
     scorer = make_scorer(a.detection, a.val_episodes, a.chunk)
     pop = np.array([rules.triage_params()] + [p["params"] for p in uniq], np.float32)

@@ -4,7 +4,8 @@
 
 Needs ``acdzero_jax`` importable in the CybORG environment (``pip install -e /path/to/acdzero-jax``).
 The policy is loaded by relative path from ``policy/`` next to this file (built with
-``python -m experiments.build_submission --checkpoint RUN_DIR``). The wrapper turns CybORG's
+``python -m experiments.build_submission --checkpoint RUN_DIR``, or ``--policy NAME`` for a
+reference policy such as ``tuned_triage``). The wrapper turns CybORG's
 observations into the blue team's view (``acdzero_jax.envs.cyborg_bridge``); each agent acts on
 its own graph/flat observation, and the 8-bit messages follow the agents' summary protocol.
 """
@@ -26,9 +27,9 @@ class _Team:
     def __init__(self, policy_dir: str):
         import jax
 
-        from acdzero_jax.loading import load_act
+        from acdzero_jax.loading import load_submission_act
 
-        act, self.info = load_act(policy_dir)
+        act, self.info = load_submission_act(policy_dir)
         self._act = jax.jit(act)
         self._key = jax.random.key(0)
         self._cache = (None, None)
@@ -101,10 +102,21 @@ class ACDZeroWrapper(EnterpriseMAE):
         return {a: {"flat": obs[a], "view": view} for a in obs}
 
 
+def _technique() -> str:
+    """What this folder's policy is: a reference policy named in policy/reference.json, or the trained actor."""
+    import json
+
+    ref = os.path.join(POLICY_DIR, "reference.json")
+    if os.path.exists(ref):
+        with open(ref) as f:
+            return f"Reference policy {json.load(f)['policy']!r} of acdzero-jax: a rule set on blue's view (JAX)"
+    return "ACDZero: graph-network actor, PPO + latent-MCTS distillation from an Analyse-Restore teacher (JAX)"
+
+
 class Submission:
     NAME: str = "acdzero-jax"
     TEAM: str = "acdzero-jax"
-    TECHNIQUE: str = "ACDZero: graph-network actor, PPO + latent-MCTS distillation from an Analyse-Restore teacher (JAX)"
+    TECHNIQUE: str = _technique()
     AGENTS: dict[str, BaseAgent] = {f"blue_agent_{i}": ACDZeroAgent(i) for i in range(5)}
 
     def wrap(env: CybORG):

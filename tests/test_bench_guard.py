@@ -1,4 +1,4 @@
-"""experiments/bench_guard.py: the verdict on paired rounds, its interval, the revisions it checks
+"""experiments/bench/guard.py: the verdict on paired rounds, its interval, the revisions it checks
 out, and the command in miniature. No timing is asserted (CONTRIBUTING: numbers belong in the
 benchmark scripts)."""
 import json
@@ -9,7 +9,7 @@ import sys
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from experiments.bench_guard import baseline_commit, checkout, judge, median_ci, resolve
+from experiments.bench.guard import baseline_commit, checkout, judge, median_ci, resolve
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -23,8 +23,10 @@ def test_a_fake_20_percent_slower_candidate_fails_and_an_equal_one_passes():
     assert passed and message.startswith("ok")
 
 
-def test_a_slow_median_whose_interval_reaches_1_is_inconclusive_and_passes():
+def test_an_interval_straddling_the_line_takes_more_rounds_then_passes_as_inconclusive():
     noisy = [0.70, 0.75, 0.80, 0.82, 1.20, 1.30, 0.78, 0.81, 1.25, 0.79]
+    passed, message, summary = judge(noisy, final=False)
+    assert passed is None and message.startswith("undecided") and not summary["decided"]
     passed, message, summary = judge(noisy)
     assert summary["ratio"] < 0.85 and summary["ci_high"] >= 1.0
     assert passed and message.startswith("inconclusive")
@@ -33,6 +35,30 @@ def test_a_slow_median_whose_interval_reaches_1_is_inconclusive_and_passes():
 def test_the_tolerance_is_the_line():
     assert judge([0.86] * 10)[0] and not judge([0.84] * 10)[0]
     assert judge([0.84] * 10, tolerance=0.2)[0]
+
+
+@pytest.mark.parametrize("true_ratio,verdict", [(0.81, False), (1.0, True), (0.95, True)])
+def test_the_verdict_is_the_same_run_after_run(monkeypatch, true_ratio, verdict):
+    """A candidate 0.81x the baseline with +-4 % noise per process, against the 0.85 line: rounds
+    are taken until the interval clears the line (or 30 were taken), so 40 runs of the guard agree (the old fixed
+    10 rounds gave REGRESSION in 3 of 5); unchanged or 5 % slower code passes at the first chance."""
+    import random
+
+    from experiments.bench import guard
+
+    rng = random.Random(0)
+    monkeypatch.setattr(guard, "_run_worker", lambda tree, *a, **k: {
+        "rate": (true_ratio if tree == "cand" else 1.0) * rng.gauss(1.0, 0.04), "cpu_rate": 1.0})
+    verdicts, lengths, decided = [], [], 0
+    for _ in range(40):
+        rounds = guard.measure({"tree": "cand"}, {"tree": "base"}, 1, 1, 6, 1, max_rounds=30,
+                               progress=lambda *a, **k: None)
+        passed, _, summary = judge([r["ratio"] for r in rounds])
+        verdicts.append(passed)
+        lengths.append(len(rounds))
+        decided += summary["decided"]
+    assert set(verdicts) == {verdict} and decided >= 36  # the rest undecided at 30 rounds, the same verdict
+    assert min(lengths) >= 6 and max(lengths) <= 30
 
 
 @settings(max_examples=50, deadline=None)
@@ -74,8 +100,8 @@ def test_baseline_file_errors_are_clear(tmp_path):
 
 def test_guard_in_miniature_times_both_sides_and_writes_json(tmp_path):
     out = tmp_path / "out.json"
-    cmd = [sys.executable, "-m", "experiments.bench_guard", "--against", "HEAD", "--batch", "2", "--steps", "3",
-           "--calls", "1", "--rounds", "2", "--out", str(out)]
+    cmd = [sys.executable, "-m", "experiments.bench.guard", "--against", "HEAD", "--batch", "2", "--steps", "3",
+           "--calls", "1", "--rounds", "2", "--max-rounds", "2", "--out", str(out)]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert run.returncode in (0, 1), run.stdout + run.stderr
     res = json.loads(out.read_text())

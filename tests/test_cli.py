@@ -1,11 +1,14 @@
 """End-to-end entry points: train (smoke), exact resume, baselines -> eval, clear errors."""
 import json
+import os
 import numpy as np
 import shutil
 
 import pytest
 
 from experiments import cc4_eval, cc4_train
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _train(out, *extra):
@@ -186,7 +189,7 @@ def test_multi_host_flags_must_come_together(tmp_path, capsys):
 def test_snapshots_validation_and_time_to_score(tmp_path, capsys):
     """Snapshots, scored as they are written (``--validate``) exactly as ``time_to_score`` scores
     them afterwards; the evaluation seed is refused by both."""
-    from experiments import time_to_score
+    from experiments.tables import time_to_score
 
     run = tmp_path / "run"
     assert _train(run, "--total-steps", "64", "--snapshot-every", "1", "--validate", "1", "--validate-seed", "3") == 0
@@ -247,7 +250,7 @@ def test_a_wall_clock_budget_stops_the_run_and_resume_keeps_it(tmp_path, capsys)
     """``--max-minutes``: the run stops at the first update past its budget of training time, saved
     there (policy and checkpoint); the budget is the run's own on ``--resume``, which then has
     nothing left to train; the archive counts such a run as finished."""
-    from experiments import archive_run
+    from experiments.tables import archive_run
 
     run = tmp_path / "run"
     assert _train(run, "--total-steps", "96", "--max-minutes", "1e-6") == 0
@@ -282,7 +285,7 @@ def test_archive_run_keeps_what_the_results_need(tmp_path, capsys):
     digits), resumable state and snapshots removed, the policy still evaluable; a run that could
     still be resumed is refused unless it was stopped on purpose."""
     from acdzero_jax.checkpoint import read_metrics
-    from experiments import archive_run
+    from experiments.tables import archive_run
 
     run = tmp_path / "run"
     assert _train(run, "--total-steps", "64", "--snapshot-every", "1") == 0
@@ -330,7 +333,7 @@ def test_reference_policies_and_blinding_from_the_command_line(tmp_path):
 
 
 def test_other_red_teams_from_the_command_line(tmp_path, capsys):
-    from experiments import red_teams
+    from experiments.studies import red_teams
 
     argv = ["--blue", "random", "--reds", "discovery_fsm", "--episodes", "1", "--out", str(tmp_path)]
     assert red_teams.main(argv) == 0  # cc4_eval --red discovery_fsm, then the table
@@ -376,7 +379,7 @@ def test_episode_records_and_the_viewer_from_the_command_line(tmp_path, capsys):
 
 @pytest.mark.slow  # a smoke ACDZero run and two search compilations (~3 min on 2 cores)
 def test_search_advantage_pairs_the_search_and_the_actor(tmp_path, trained_baseline):
-    from experiments import search_advantage
+    from experiments.studies import search_advantage
 
     run = trained_baseline("acdzero")
     out = tmp_path / "sa.json"
@@ -391,7 +394,7 @@ def test_search_advantage_pairs_the_search_and_the_actor(tmp_path, trained_basel
 
 
 def test_model_consistency_measures_the_latent_unroll(tmp_path, trained_baseline, capsys):
-    from experiments import model_consistency
+    from experiments.studies import model_consistency
 
     run = trained_baseline("acdzero")
     out = tmp_path / "mc.json"
@@ -441,7 +444,7 @@ def test_init_from_fine_tunes_from_another_runs_parameters(tmp_path, trained_bas
 def test_oracle_bound_cross_fits_the_best_candidate(tmp_path, trained_baseline):
     """The oracle bound in miniature: the actor's top candidates at each idle agent's decision,
     paired rollouts to the end in two sets; the gain is cross-fitted and the cost reported."""
-    from experiments import oracle_bound
+    from experiments.studies import oracle_bound
 
     # the best of one set scored on the other: 1.0 (in-sample best, optimistic: 3.0)
     assert oracle_bound.cross_fit_gain(np.array([[0.0, 3.0, 1.0], [0.0, 1.0, 5.0]])) == (1.0, 3.0, 2)
@@ -462,7 +465,7 @@ def test_oracle_play_with_no_candidates_replays_the_actors_episodes(tmp_path, tr
     """``--play``: whole episodes decided by look-ahead, paired with the actor's own on the same
     keys. With no candidates beyond the actor's own sample nothing can change: the two plays agree
     step for step, so the gain is exactly 0 (the pairing is exact)."""
-    from experiments import oracle_bound
+    from experiments.studies import oracle_bound
 
     out = tmp_path / "play.json"
     assert oracle_bound.main(["--checkpoint", str(trained_baseline("ppo_flat")), "--play", "2", "--candidates", "0",
@@ -476,7 +479,7 @@ def test_oracle_play_over_a_base_policy(tmp_path, trained_baseline):
     """``--play --base``: the reference policy's episodes improved by rollouts to the end; only the
     decisions from ``--from-step`` on are looked ahead (the pairing of the two plays is the actor
     mode's loop, whose exact replay the test above checks); bad flags are refused."""
-    from experiments import oracle_bound
+    from experiments.studies import oracle_bound
 
     run, out = str(trained_baseline("ppo_flat")), tmp_path / "base.json"
     assert oracle_bound.main(["--checkpoint", run, "--play", "2", "--base", "analyse_alerted_restore",
@@ -499,7 +502,7 @@ def test_oracle_play_over_a_base_with_a_candidate_of_every_class(tmp_path):
     from acdzero_jax.envs.cc4 import CC4Env
     from acdzero_jax.envs.cc4 import actions as A
     from acdzero_jax.envs.cc4 import constants as C
-    from experiments import oracle_bound
+    from experiments.studies import oracle_bound
 
     _, ts = CC4Env().reset(jax.random.key(0))
     mask = ts.observation.action_mask
@@ -522,7 +525,7 @@ def test_oracle_play_over_a_base_with_a_candidate_of_every_class(tmp_path):
 def test_oracle_play_in_parts_merges_to_the_whole(tmp_path):
     """``--episode-range``: a part plays its episodes of the N with the keys of the whole run, so the
     parts merged (``--merge``) are the whole study, episode for episode."""
-    from experiments import oracle_bound
+    from experiments.studies import oracle_bound
 
     common = ["--play", "3", "--base", "alert_triage", "--candidates-from", "classes", "--rollouts", "1",
               "--from-step", "497"]
@@ -578,3 +581,29 @@ def test_cyborg_official_runs_the_original_loop_on_a_submission(tmp_path):
     rep = json.loads((out / "summary.json").read_text())
     assert len(rep["scores"]) == 2 and rep["reward"]["mean"] == pytest.approx(np.mean(rep["scores"]))
     assert rep["parameters"]["seed"] == 1 and rep["write_to_file"] is False
+
+
+def test_build_submission_writes_a_reference_policy_or_a_run_and_loads_either(tmp_path, capsys):
+    """``--policy NAME`` writes policy/reference.json (and the submission's code beside it), which
+    ``load_submission_act`` turns into that reference policy; ``--checkpoint`` replaces it with the
+    run's files; an unknown name is a clear error."""
+    import jax
+
+    from acdzero_jax.envs.cc4 import CC4Env
+    from acdzero_jax.loading import load_submission_act
+    from experiments import build_submission
+
+    out = tmp_path / "sub"
+    assert build_submission.main(["--policy", "alert_triage", "--out", str(out)]) == 0
+    assert (out / "submission.py").exists() and json.loads((out / "policy" / "reference.json").read_text()) == {
+        "policy": "alert_triage"}
+    act, info = load_submission_act(out / "policy")
+    assert info == {"policy": "alert_triage"}
+    _, ts = CC4Env().reset(jax.random.key(0))
+    actions, messages = act(ts.observation, jax.random.key(1))
+    assert actions.shape == (5,) and messages.shape == (5, 8)
+    assert build_submission.main(["--checkpoint", os.path.join(ROOT, "results", "checkpoints", "strong-seed0"),
+                                  "--out", str(out)]) == 0
+    assert not (out / "policy" / "reference.json").exists() and (out / "policy" / "policy.msgpack").exists()
+    assert build_submission.main(["--policy", "no_such_policy", "--out", str(out)]) == 2
+    assert "not a reference policy" in capsys.readouterr().err

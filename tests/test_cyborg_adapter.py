@@ -248,7 +248,7 @@ def test_a_resumed_fidelity_run_plays_the_same_episodes(tmp_path):
     _cyborg_or_skip()
     import json
 
-    from experiments import fidelity
+    from experiments.studies import fidelity
 
     base = ["--policies", "random", "--episodes", "2", "--jax-episodes", "2", "--seed", "1000"]
     assert fidelity.main([*base, "--out", str(tmp_path / "full.md")]) == 0

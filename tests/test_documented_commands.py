@@ -17,7 +17,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DOCS = ("README.md", "RESULTS.md", "BENCHMARKS.md", "docs/GUIDE.md")
-_CMD = re.compile(r"python -m (experiments\.[a-z_0-9]+)((?:[ \t]+[^\s`#|&;]+)*)")
+_CMD = re.compile(r"python -m (experiments(?:\.[a-z_0-9]+)+)((?:[ \t]+[^\s`#|&;]+)*)")
 
 
 def _split(text: str) -> tuple[list[str], str]:
@@ -115,10 +115,10 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
 # runs the first documented command of each module (tests/test_cli.py covers training, resuming
 # and evaluation beside them); the others, mostly a compilation each, are marked slow
 # (``pytest -m slow``), like the few modules whose smallest run takes minutes.
-_LINKED = ("checkpoints", "runs", "reference", "levers", "triage", "red_teams", "oracle_bound")
-_SLOW_MODULES = {"experiments.bench_agent", "experiments.red_teams", "experiments.search_advantage",
-                 "experiments.red_probe", "experiments.model_consistency", "experiments.oracle_bound",
-                 "experiments.model_ranking"}
+_LINKED = ("checkpoints", "runs", "reference", "levers", "triage", "red_teams", "oracle_bound", "policy_search", "ceilings")
+_SLOW_MODULES = {"experiments.bench.agent", "experiments.studies.red_teams", "experiments.studies.search_advantage",
+                 "experiments.studies.red_probe", "experiments.studies.model_consistency", "experiments.studies.oracle_bound",
+                 "experiments.studies.model_ranking"}
 
 
 def _opt(argv, flag, value):
@@ -136,7 +136,7 @@ def miniature(module, argv, run_dir):
     """The tiny version of a documented command line: ``(argv, needs)`` with ``needs`` one of
     "" (runs anywhere), "cyborg", "multiprocess", "devices" (several XLA devices) or "slow"."""
     argv = [str(run_dir) if a in ("RUN_DIR", "RUN") else a for a in argv]
-    name = module.split(".")[1]
+    name = module.split(".")[-1]  # bench.env, bench.guard, bench.agent: "env", "guard", "agent"
     if "--out" in argv:  # never write through a linked folder into the repository's committed results
         out = argv[argv.index("--out") + 1]
         parts = out.split("/")
@@ -217,16 +217,23 @@ def miniature(module, argv, run_dir):
         argv = _opt(argv, "--rollouts", 1)
     elif name == "red_probe":
         argv = _opt(_opt(_opt(argv, "--envs", 4), "--every", 200), "--steps", 5)
-    elif name == "bench_env":
+    elif name == "env":
         argv = _opt(_opt(argv, "--batches", 1), "--env-steps", 2000)
-    elif name == "bench_guard":  # one round of tiny calls: the verdict is test_bench_guard's, not timed here
-        argv = _opt(_opt(_opt(_opt(_opt(argv, "--batch", 8), "--steps", 4), "--rounds", 1), "--calls", 1),
+    elif name == "guard":  # one round of tiny calls: the verdict is test_bench_guard's, not timed here
+        argv = _opt(_opt(_opt(_opt(_opt(_opt(argv, "--batch", 8), "--steps", 4), "--rounds", 1), "--max-rounds", 1), "--calls", 1),
                     "--tolerance", 0.99)
         argv = ["HEAD" if a in ("REV", "REV2") else a for a in argv]  # the docs' placeholders for revisions
         if "--against" not in argv and "--update" not in argv:  # the committed baseline, read (never written) here
             argv = _opt(argv, "--baseline", os.path.join(ROOT, "results", "bench_guard.json"))
-    elif name == "bench_agent":
+    elif name == "agent":
         argv = argv + ["--quick"]
+    elif name == "rule_ablation":  # two episodes a variant; a search's best.json the docs make first: the committed vector
+        argv = _opt(_opt(argv, "--episodes", 2), "--batch", 2)
+        params = argv[argv.index("--params") + 1]
+        if not os.path.exists(params):
+            committed = os.path.join(ROOT, params)
+            argv = _opt(argv, "--params", committed if os.path.exists(committed) else
+                        os.path.join(ROOT, "acdzero_jax", "envs", "cc4", "data", "tuned_triage.json"))
     elif name == "policy_search":  # one generation of three vectors on two episodes, validated on two
         for flag, v in (("--generations", 1), ("--population", 3), ("--elite", 1), ("--episodes", 2),
                         ("--chunk", 3), ("--val-episodes", 2)):
@@ -295,7 +302,7 @@ def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monk
     monkeypatch.chdir(ws)
     from experiments import cc4_train
 
-    trains = module in ("experiments.cc4_train", "experiments.offline_model")
+    trains = module in ("experiments.cc4_train", "experiments.studies.offline_model")
     if trains and "--resume" not in mini:  # scratch output, trained afresh
         out = os.path.realpath(mini[mini.index("--out") + 1])
         assert not out.startswith(os.path.realpath(ROOT) + os.sep), f"{out}: would write into the repository"

@@ -24,4 +24,4 @@ def test_no_tracked_file_is_too_large_to_submit():
     big = {str(p.relative_to(ROOT)): round(p.stat().st_size / 2**20, 1) for p in _tracked()
            if p.is_file() and p.stat().st_size > MAX_FILE_MB * 2**20}
     assert not big, (f"tracked files over {MAX_FILE_MB} MiB (MiB): {big}; a finished run keeps only its policy "
-                     "(python -m experiments.archive_run RUN), an in-progress one its latest gzipped checkpoint")
+                     "(python -m experiments.tables.archive_run RUN), an in-progress one its latest gzipped checkpoint")

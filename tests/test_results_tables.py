@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments import paper_tables
+from experiments.tables import paper_tables
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TABLES = ("table_main.md", "table_ablation.md", "table_levers.md")
@@ -28,14 +28,22 @@ def made(tmp_path_factory):
 @pytest.mark.parametrize("name", TABLES + RECIPE)
 def test_committed_table_is_what_paper_tables_makes(made, name):
     with open(os.path.join(ROOT, "results", name)) as f, open(made / name) as g:
-        assert f.read() == g.read(), f"results/{name} is stale: re-run python -m experiments.paper_tables"
+        assert f.read() == g.read(), f"results/{name} is stale: re-run python -m experiments.tables.paper_tables"
 
 
-@pytest.mark.parametrize("doc,names", [("README.md", ("tables/table_main.md",)), ("RESULTS.md", TABLES + RECIPE)])
+def test_committed_summary_is_what_summary_makes():
+    from experiments.tables import summary
+
+    with open(os.path.join(ROOT, "results", "tables", "summary.md")) as f:
+        assert f.read() == summary.build(), "results/tables/summary.md is stale: re-run python -m experiments.tables.summary"
+
+
+@pytest.mark.parametrize("doc,names", [("README.md", ("tables/summary.md",)), ("RESULTS.md", TABLES + RECIPE + ("tables/summary.md",))])
 def test_documents_show_the_tables_as_made(made, doc, names):
     text = open(os.path.join(ROOT, doc)).read()
     for name in names:
-        rows = [line for line in (made / name).read_text().split("\n") if line.startswith("|")]
+        path = made / name if (made / name).exists() else Path(ROOT) / "results" / name  # summary: the committed one
+        rows = [line for line in path.read_text().split("\n") if line.startswith("|")]
         missing = [r for r in rows if r not in text]
         assert not missing, f"{doc} differs from {name} in: {missing[:3]}"
 
@@ -128,7 +136,8 @@ def test_the_suite_ends_a_diverged_run_where_it_diverged(tmp_path, capsys):
     """A run whose training stopped at a non-finite value is not trained again: the suite selects
     it among the snapshots it made, evaluates it and archives it (the plan's rule)."""
     from acdzero_jax import checkpoint as ckpt
-    from experiments import cc4_train, run_suite
+    from experiments import cc4_train
+    from experiments.tables import run_suite
 
     out = tmp_path / "ppo_flat-s0"
     assert cc4_train.main(["--preset", "smoke", "--total-steps", "32", "--algo", "ppo_flat", "--set",
@@ -149,7 +158,7 @@ def test_the_suite_ends_a_diverged_run_where_it_diverged(tmp_path, capsys):
 
 
 def test_the_suite_runs_the_plans_jobs_in_the_plans_order():
-    from experiments import run_suite
+    from experiments.tables import run_suite
 
     names = list(run_suite.TABLES)
     jobs = list(run_suite._TABLE_JOBS)
@@ -169,7 +178,8 @@ def test_the_committed_runs_were_trained_by_the_suites_commands():
     trained before the plan under the preset's former name, by a command that gives the same
     configuration as the job's today."""
     from acdzero_jax.config import from_dict, to_dict
-    from experiments import cc4_train, run_suite
+    from experiments import cc4_train
+    from experiments.tables import run_suite
 
     def args_of(command):
         words = command.split()[3:]  # after python -m experiments.cc4_train
@@ -198,7 +208,7 @@ def test_a_job_held_by_a_living_worker_is_not_taken(tmp_path):
     import subprocess
     import sys
 
-    from experiments import run_suite
+    from experiments.tables import run_suite
 
     out = tmp_path / "run-s0"
     other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
@@ -216,7 +226,7 @@ def test_a_job_held_by_a_living_worker_is_not_taken(tmp_path):
 
 
 def test_a_stop_file_keeps_workers_from_taking_a_job(tmp_path, capsys):
-    from experiments import run_suite
+    from experiments.tables import run_suite
 
     (tmp_path / run_suite.STOP_FILE).touch()
     assert run_suite.main(["--root", str(tmp_path), "--smoke", "--only", "acdzero-s0"]) == 0

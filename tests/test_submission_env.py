@@ -221,9 +221,9 @@ class TriageFromRaw:
 def test_an_entry_written_to_the_raw_handing_decides_as_alert_triage_does():
     """The parity of the triage reference and an entry in the published heuristic's style: on every
     step where an agent is idle, the action the raw-handing agent returns is one ``alert_triage``
-    could take on the same blue observation (experiments.triage_parity's check; the published entry
+    could take on the same blue observation (experiments.studies.triage_parity's check; the published entry
     itself is compared the same way, marked cyborg, below)."""
-    from experiments.triage_parity import TriageParity
+    from experiments.studies.triage_parity import TriageParity
 
     parity = TriageParity()
     agents = {a: TriageFromRaw() for a in AGENTS}
@@ -287,7 +287,7 @@ def test_the_published_triage_entry_decides_as_alert_triage_where_their_rules_ag
     pytest.importorskip("CybORG")
     import json
 
-    from experiments import triage_parity
+    from experiments.studies import triage_parity
 
     out = tmp_path / "parity.json"
     assert triage_parity.main(["--submission", folder, "--episodes", "2", "--seed", "3", "--out", str(out)]) == 0

@@ -33,7 +33,7 @@ One update (:func:`update`, jitted whole):
 
 The result is an ordinary ACDZero run folder: its actor (``f``'s policy) and its search over the
 learned ``g``/``R``/``f`` evaluate with every tool (``cc4_eval --search``, ``search_advantage``).
-``experiments/offline_model.py`` is the command.
+``experiments/studies/offline_model.py`` is the command.
 """
 from __future__ import annotations
 

@@ -1,10 +1,10 @@
-"""The model-consistency diagnostic's pieces (experiments.model_consistency), hand-computed."""
+"""The model-consistency diagnostic's pieces (experiments.studies.model_consistency), hand-computed."""
 import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.model_consistency import cosine_distance, lookup_samples
+from experiments.studies.model_consistency import cosine_distance, lookup_samples
 
 
 class TestDiagnosticPieces(chex.TestCase):

@@ -1,4 +1,4 @@
-"""The offline model (training.offline, experiments.offline_model, experiments.model_ranking):
+"""The offline model (training.offline, experiments.studies.offline_model, experiments.studies.model_ranking):
 exploration over the action classes, the learner never acting, the recipe's loss without its PPO
 term, the model's one-step values, exact resume and the ranking statistics."""
 import dataclasses
@@ -117,7 +117,7 @@ def test_one_step_values_are_what_the_search_scores_a_root_child_with():
 
 def test_offline_model_command_resumes_exactly_and_names_bad_input(tmp_path, capsys):
     from acdzero_jax.checkpoint import load_policy
-    from experiments import offline_model
+    from experiments.studies import offline_model
 
     base = ["--preset", "smoke", "--behaviours", "sleep", "alert_triage", "--epsilons", "0", "0.3", "--no-progress"]
     straight, parts = tmp_path / "straight", tmp_path / "parts"
@@ -155,7 +155,7 @@ def test_offline_model_command_resumes_exactly_and_names_bad_input(tmp_path, cap
 
 
 def test_rank_statistics_hand_computed():
-    from experiments.model_ranking import rank_stats, summarise
+    from experiments.studies.model_ranking import rank_stats, summarise
 
     s = rank_stats(np.array([3.0, 1.0, 2.0]), np.array([30.0, 10.0, 20.0]))
     assert s == {"spearman": 1.0, "top1": 1.0, "gain": 0.0, "n": 3}

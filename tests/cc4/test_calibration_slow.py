@@ -8,7 +8,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.parametrize("policy", ["sleep", "random_unmasked", "random"])
 def test_mean_score_within_5_percent_of_the_original(policy):
-    from experiments.cc4_calibrate import run
+    from experiments.studies.cc4_calibrate import run
 
     res = run(policy, episodes=120, seed=11, batch=60)
     ref = reference.policy_reference(policy)["eval_total"]["mean"]

@@ -31,12 +31,16 @@
   (``alert_triage_target``): Restore where root was found, Remove where only a user shell was,
   Analyse alerted hosts first, a decoy on every host without one, else the round-robin Analyse.
   ``TRIAGE_VARIANTS`` switch one rule off each (``alert_triage-no_decoys`` ...).
+* ``tuned_triage``: the rule set ``experiments.policy_search`` found (a point of the family
+  ``envs.cc4.rules``, whose point ``triage_params()`` is ``alert_triage``; its vector in
+  ``data/tuned_triage.json``, chosen on validation seed 777). Blue's view only, like the rest.
 * ``random_unmasked``: uniform over all ``[0, n_actions)`` indices of the agent, absent-slot ones
   included (they execute Sleep): the policy behind ``reference.json``'s "random" figures.
 """
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -45,6 +49,7 @@ from flax import struct
 
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.envs.cc4 import rules
 from acdzero_jax.envs.cc4.sampling import choose_uniform
 
 _SLEEP = jnp.asarray(A.SLEEP_INDEX)
@@ -296,15 +301,28 @@ TRIAGE_VARIANTS = {"alert_triage": TriageOptions(),
                    "alert_triage-decoy_alarm": TriageOptions(decoy_alarm=True)}
 alert_triage = alert_triage_policy()
 
+TUNED_TRIAGE_FILE = Path(__file__).parent / "data" / "tuned_triage.json"
+TUNED_TRIAGE = jnp.asarray(rules.load_params(TUNED_TRIAGE_FILE))
+
+
+def tuned_triage_target(obs, mask):
+    """``policy_search``'s rule set (``data/tuned_triage.json``) as a distribution f32[5, A]."""
+    return rules.rule_target(TUNED_TRIAGE, obs, mask)
+
+
+def tuned_triage(obs, mask, key):
+    return _sample(tuned_triage_target(obs, mask), mask, key)
+
 POLICIES = {"sleep": sleep, "random": random, "random_unmasked": random_unmasked,
             "blind_recover": blind_recover, "alert_restore": alert_restore,
             "analyse_restore": analyse_restore, "analyse_oldest_restore": analyse_oldest_restore,
             "analyse_alerted_restore": analyse_alerted_restore, "alert_triage": alert_triage,
+            "tuned_triage": tuned_triage,
             **{name: alert_triage_policy(o) for name, o in TRIAGE_VARIANTS.items() if name != "alert_triage"}}
 # the teachers of ``AuxConfig.teacher`` (config.TEACHERS): name -> target distribution f32[5, A]
 TEACHER_TARGETS = {"analyse_oldest_restore": analyse_restore_target,
                    "analyse_alerted_restore": analyse_alerted_restore_target,
-                   "alert_triage": alert_triage_target}
+                   "alert_triage": alert_triage_target, "tuned_triage": tuned_triage_target}
 
 
 def get_policy(name: str):

@@ -1,9 +1,9 @@
 """Learn ACDZero's model (h, g, R, f) offline from existing defenders' trajectories (the paper's extension 2).
 
-    python -m experiments.offline_model --preset strong --behaviours all --epsilons 0 0.2 \
+    python -m experiments.studies.offline_model --preset strong --behaviours all --epsilons 0 0.2 \
         --actors results/checkpoints/strong-seed0 --prior alert_triage --total-steps 3000192 --seed 0 \
         --out results/offline_model/strong-offline-s0
-    python -m experiments.offline_model --out results/offline_model/strong-offline-s0 --resume
+    python -m experiments.studies.offline_model --out results/offline_model/strong-offline-s0 --resume
 
 The recipe's networks and loss (``training.offline``): ``--behaviours`` reference policies
 (``envs.cc4.policies``; ``all`` = every one) and ``--actors`` trained actors (run folders: their
@@ -15,7 +15,7 @@ config as run, plus ``offline``: the behaviours), ``metrics.jsonl`` (one line pe
 the behaviour, its episodes' score), ``checkpoint/`` (every ``--checkpoint-every`` updates and at
 the end; ``--resume`` continues exactly), ``policy.msgpack``. Its actor is ``f``'s policy (cloned
 from the behaviours) and ``cc4_eval --search`` searches its learned g/R/f;
-``experiments.model_ranking`` checks its values against the truth.
+``experiments.studies.model_ranking`` checks its values against the truth.
 """
 from __future__ import annotations
 
@@ -117,7 +117,7 @@ def prepare(args, out: Path):
         cfg = dataclasses.replace(cfg, total_env_steps=args.total_steps)
     cfg = offline_config(cfg)
     meta = {"preset": args.preset, "seed": args.seed, "train": to_dict(cfg), "offline": spec,
-            "command": "python -m experiments.offline_model " + " ".join(sys.argv[1:])}
+            "command": "python -m experiments.studies.offline_model " + " ".join(sys.argv[1:])}
     out.mkdir(parents=True, exist_ok=True)
     cfg_path.write_text(json.dumps(meta, indent=1))
     return cfg, meta

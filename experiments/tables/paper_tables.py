@@ -1,16 +1,16 @@
 """The paper's result tables and learning curves, from finished run folders.
 
-    python -m experiments.paper_tables [--tables results/tables] [--runs results/runs] [--out results]
+    python -m experiments.tables.paper_tables [--tables results/tables] [--runs results/runs] [--out results]
 
 Two studies. The paper's tables at the recipe's budget (``TABLES/<name>-s<seed>/``, made by
-``experiments.run_suite``: 60 minutes of training per run, each run's checkpoint chosen on the
+``experiments.tables.run_suite``: 60 minutes of training per run, each run's checkpoint chosen on the
 validation seed within the hour, its ``eval.json`` / ``eval_search.json`` on 12345) go to
 ``OUT/tables/``: ``table_main.md`` (Table I), ``table_ablation.md`` (Table II), each with the
 paper's claims tested with their standard errors, ``time_to_score.png`` (every method's validation
 score against training wall-clock: each seed, and the mean over seeds with the range shaded) and
 ``tables.json``. The small-budget study (300,032 env-steps per run) reads every
 ``RUNS/<name>-s<seed>/`` that has an ``eval.json`` (written by ``experiments.cc4_eval``
-through ``experiments.run_suite --suite small``), and the reference policies' evaluations
+through ``experiments.tables.run_suite --suite small``), and the reference policies' evaluations
 ``REFERENCE/<policy>.json`` (``cc4_eval --policy NAME --seed 12345 --episodes 100``: Sleep, the
 observation-blind floor every trained defender must clear, the alert heuristic), and writes
 
@@ -61,13 +61,13 @@ ABLATION_ROWS = [
     ("acdzero-no_mcts", "eval.json", "w/o MCTS (Gumbel budget)"),
     ("acdzero-no_distill", "eval.json", "w/o distillation (Gumbel budget)"),
 ]
-# The paper's tables at the recipe's budget (results/tables/PLAN.md; experiments.run_suite --suite tables)
+# The paper's tables at the recipe's budget (results/tables/PLAN.md; experiments.tables.run_suite --suite tables)
 RECIPE_MAIN_ROWS = [("dqn_flat", "eval.json", "DQN (flat)"), ("ppo_flat", "eval.json", "PPO (flat)"),
                     ("gcn_ppo", "eval.json", "GCN (graph PPO)"), ("acdzero", "eval.json", "ACDZero (distilled actor)"),
                     ("acdzero", "eval_search.json", "ACDZero (+ Gumbel search at deployment)"),
                     ("jaxmarl_ippo", "eval.json", "IPPO (JaxMARL): its own `ippo_rnn.py`, unmodified, flat observations"),
                     ("jaxmarl_mappo", "eval.json", "MAPPO (JaxMARL): its own `mappo_rnn.py`, unmodified, flat observations")]
-# JaxMARL's baselines (experiments.jaxmarl_baseline; results/jaxmarl/PLAN.md): JAXMARL/<file>-s<seed>/
+# JaxMARL's baselines (experiments.studies.jaxmarl_baseline; results/jaxmarl/PLAN.md): JAXMARL/<file>-s<seed>/
 _JAXMARL_RUN = re.compile(r"^(?P<file>ippo|mappo)-s(?P<seed>\d+)$")
 KEEP_LABEL = "KEEP, published weights: its own code on the original CybORG (official loop, 100 ep.)"
 RECIPE_ABLATION_ROWS = [("acdzero", "eval.json", "full agent (Gumbel search, the recipe)"),
@@ -523,8 +523,8 @@ def recipe_study(tables: Path, out: Path, reference: dict, reference_dir: Path, 
             "among those made within the hour (`results/tables/PLAN.md`); 'chosen at' gives each seed's. A run whose "
             "training diverged (a non-finite loss) ends there and is chosen among the snapshots it made; 'chosen at' "
             "says when it diverged. "
-            "Metrics: mean over seeds. Made by `python -m experiments.run_suite` (two workers) then "
-            f"`python -m experiments.paper_tables --tables {tables}`.")
+            "Metrics: mean over seeds. Made by `python -m experiments.tables.run_suite` (two workers) then "
+            f"`python -m experiments.tables.paper_tables --tables {tables}`.")
     main_md, main_rows = table(RECIPE_MAIN_ROWS, found, paper=True, reference=reference, recipe=True)
     abl_md, abl_rows = table(RECIPE_ABLATION_ROWS, found, paper=False, reference=reference, recipe=True)
     claims_md, claim_rows = claims(found)
@@ -550,7 +550,7 @@ def recipe_study(tables: Path, out: Path, reference: dict, reference_dir: Path, 
         "at 2 SE. The last column, not the plan's test, pairs the rows over the evaluation's episodes (each "
         "episode's score averaged over a row's seeds): every run meets the same episodes of the eval seed, so the "
         "SE over seeds leaves out the episodes' noise, which this one counts (and the training's spread it leaves "
-        "out). Made by `python -m experiments.paper_tables`.\n\n" + claims_md + "\n")
+        "out). Made by `python -m experiments.tables.paper_tables`.\n\n" + claims_md + "\n")
     labels = {}  # one curve per job, under its first row's label
     for g, f, label in RECIPE_MAIN_ROWS + RECIPE_ABLATION_ROWS:
         labels.setdefault(g, label)
@@ -585,7 +585,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     runs, out = Path(a.runs), Path(a.out)
     if not runs.is_dir():
-        print(f"error: --runs {runs} is not a directory (run `python -m experiments.run_suite --suite small` first)",
+        print(f"error: --runs {runs} is not a directory (run `python -m experiments.tables.run_suite --suite small` first)",
               file=sys.stderr)
         return 2
     found = collect(runs)
@@ -601,7 +601,7 @@ def main(argv=None):
     note = ("Rewards: mean over seeds of each seed's 100-episode mean (official protocol, eval seed 12345), "
             "+- std over seeds (over episodes when there is one seed, and for the reference policies, which "
             "are not trained). Metrics: mean over seeds. "
-            f"Made by `python -m experiments.paper_tables --runs {runs}`.")
+            f"Made by `python -m experiments.tables.paper_tables --runs {runs}`.")
     main_md, main_rows = table(MAIN_ROWS, found, paper=True, reference=reference)
     abl_md, abl_rows = table(ABLATION_ROWS, found, paper=False, reference=reference)
     (out / "table_main.md").write_text("# Main table\n\n" + note + " Paper figures are as reported in the paper, "
@@ -612,7 +612,7 @@ def main(argv=None):
         (out / "table_levers.md").write_text(
             "# Strong-defender levers\n\nOne seed (0) per row, `cpu` preset plus the row's settings; score: mean +- "
             "standard error over 100 episodes of the validation eval seed 777 (never the reported 12345). "
-            f"Made by `python -m experiments.paper_tables --levers {a.levers}`.\n\n" + lev_md + "\n")
+            f"Made by `python -m experiments.tables.paper_tables --levers {a.levers}`.\n\n" + lev_md + "\n")
     (out / "tables.json").write_text(json.dumps({"main": main_rows, "ablation": abl_rows, "levers": lev_rows,
                                                  "paper": PAPER}, indent=1))
     groups = sorted({g for g, _ in found})

@@ -1,6 +1,6 @@
 """jit benchmarks of the agent: graph encoder, search, actor latency, train step, end-to-end training.
 
-    python -m experiments.bench_agent [--parts encoder search actor train interleaved] [--quick] [--out FILE]
+    python -m experiments.bench.agent [--parts encoder search actor train interleaved] [--quick] [--out FILE]
 
 Every configuration runs in its own fresh process with the persistent compilation cache off, so
 its compile time (first call minus the steady-state median) and peak resident memory are its
@@ -28,7 +28,7 @@ import argparse
 import json
 import sys
 
-from experiments._bench import machine_info, peak_rss_mb, print_table, run_isolated, time_fn, write_json
+from experiments.bench.common import machine_info, peak_rss_mb, print_table, run_isolated, time_fn, write_json
 
 DEFAULTS = {
     "encoder": [{"representation": r, "batch": b} for r in ("gnn", "gcn", "mlp") for b in (1, 80, 512)],
@@ -267,7 +267,7 @@ def main(argv=None):
         if not specs:
             continue
         for spec in specs:
-            out = run_isolated("experiments.bench_agent", ["--spec", json.dumps([part, spec])])
+            out = run_isolated("experiments.bench.agent", ["--spec", json.dumps([part, spec])])
             rows += out if isinstance(out, list) else [out]
             print(f"  {part} {spec}: done", flush=True)
         results[part] = rows
@@ -286,7 +286,7 @@ def main(argv=None):
         summary["actor_ms_per_decision"] = results["actor"][0]["ms_per_decision"]
     print("summary:", json.dumps(summary, indent=1), "\ntargets:", json.dumps(TARGETS))
     write_json(a.out, {"results": results, "summary": summary, "targets": TARGETS, "machine": machine_info(),
-                       "command": "python -m experiments.bench_agent " + " ".join(sys.argv[1:])})
+                       "command": "python -m experiments.bench.agent " + " ".join(sys.argv[1:])})
 
 
 if __name__ == "__main__":

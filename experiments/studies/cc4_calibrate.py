@@ -1,6 +1,6 @@
 """Calibrate the JAX CC4 simulator against figures measured on the original CybORG.
 
-    python -m experiments.cc4_calibrate --policy sleep --episodes 200 --seed 0 --out results/calibrate_sleep.json
+    python -m experiments.studies.cc4_calibrate --policy sleep --episodes 200 --seed 0 --out results/calibrate_sleep.json
 
 Runs ``--episodes`` episodes of a reference blue policy (vectorised, official protocol: score =
 sum of the first 498 per-step team rewards, a fresh topology per episode), prints mean, std and

@@ -1,9 +1,10 @@
 """Where the points go: each policy's score split into the parts that make it, on both engines.
 
-    python -m experiments.score_anatomy --out results/anatomy
+    python -m experiments.studies.score_anatomy --out results/anatomy
 
 Reads the committed ``cc4_eval`` / ``run_submission`` reports of the reference policies, the
-public entry's code, the submission (``strong-seed0``) and every ceiling (``cc4_eval --ceiling``:
+public entry's code, ``tuned_triage`` (``policy_search``'s rule set), the submission
+(``strong-seed0``) and every ceiling (``cc4_eval --ceiling``:
 rule sets told the true red sessions) on evaluation seed 12345, and splits each mean score into:
 
 * **CN floor**: every penalty charged to the contractor network (red's impacts there; blue cannot
@@ -29,7 +30,7 @@ import numpy as np
 
 from acdzero_jax.envs.cc4 import constants as C
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]  # experiments/studies/score_anatomy.py
 HQ = ("PAZ", "ADM", "OFF")
 BASELINES = ("`alert_triage`", "ceiling `perfect_detection`")  # the paired columns
 DEFENDED_ZONES = ("HQ", "RZA", "OZA", "RZB", "OZB")
@@ -45,6 +46,8 @@ ROWS = (
     ("`alert_triage`", "reference", "results/reference/alert_triage.json", "results/triage/cyborg_runs/alert_triage_12345.json"),
     ("public entry (`Heuristic_Agent_v0_3`, its own code)", "reference", "results/triage/entry/heuristic_v0_3-ours_12345.json",
      None),
+    ("`tuned_triage` (policy search)", "reference", "results/policy_search/tuned_triage_12345.json",
+     "results/policy_search/cyborg_tuned_triage_12345.json"),
     ("`strong-seed0` (our submission)", "defender", "results/checkpoints/strong-seed0/eval.json",
      "results/checkpoints/strong-seed0/cyborg_12345.json"),
     *((f"ceiling `{c}`", "ceiling", f"results/ceilings/{c}.json",

@@ -1,6 +1,6 @@
 """The oracle bound: how much could any look-ahead over the actor's own candidate actions gain?
 
-    python -m experiments.oracle_bound --checkpoint results/checkpoints/cpu_long_probe-seed0-u005100 \
+    python -m experiments.studies.oracle_bound --checkpoint results/checkpoints/cpu_long_probe-seed0-u005100 \
         --episodes 4 --starts 100 250 400 --candidates 8 --rollouts 8 --seed 777 \
         --out results/oracle_bound/cpu_long_probe-seed0-u005100.json
 
@@ -22,7 +22,7 @@ action. Reports the cost (env-steps, seconds). The evaluation seed 12345 is refu
 
 Whole episodes decided that way (``--play N``)::
 
-    python -m experiments.oracle_bound --checkpoint results/checkpoints/strong-seed0 --play 4 \
+    python -m experiments.studies.oracle_bound --checkpoint results/checkpoints/strong-seed0 --play 4 \
         --candidates 3 --rollouts 3 --horizon 15 --seed 777 --out results/oracle_bound/play-strong-seed0.json
 
 ``N`` episodes in which, at every step, every idle agent's action is chosen by the look-ahead: its
@@ -36,7 +36,7 @@ difference, with the cost. Each agent looks ahead assuming the others follow the
 
 Whole episodes of a reference policy improved by perfect rollouts (``--play N --base POLICY``)::
 
-    python -m experiments.oracle_bound --checkpoint results/checkpoints/strong-seed0 --play 8 \
+    python -m experiments.studies.oracle_bound --checkpoint results/checkpoints/strong-seed0 --play 8 \
         --base analyse_alerted_restore --candidates 2 --rollouts 2 --seed 777 \
         --out results/oracle_bound/play-base-analyse_alerted_restore.json
 
@@ -169,7 +169,7 @@ def merge_parts(paths: list[str], out: str, argv=None) -> int:
                    "decisions": decisions, "scores": scores.tolist(), key: own.tolist(),
                    "cost": {"env_steps": sum(p["cost"]["env_steps"] for p in parts),
                             "seconds": sum(p["cost"]["seconds"] for p in parts)},
-                   "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)})
+                   "command": "python -m experiments.studies.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)})
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(report, indent=1))
     g = report["gain"]
@@ -295,7 +295,7 @@ def main(argv=None):
                                          "env_steps_per_decision": env_steps / max(len(rows), 1),
                                          "seconds_per_decision": seconds / max(len(rows), 1)},
         "rows": rows,
-        "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
+        "command": "python -m experiments.studies.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1))
     if report["gain"]:
@@ -441,7 +441,7 @@ def _play(args, agents, params, argv, env, own, value, look_from: int, env_steps
         "changed_frac": changed / max(decisions, 1), "decisions": decisions,
         "scores": scores.tolist(), keys[1]: own_scores.tolist(),
         "cost": {"env_steps": int(env_steps), "seconds": seconds, "seconds_per_episode": seconds / N},
-        "command": "python -m experiments.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
+        "command": "python -m experiments.studies.oracle_bound " + " ".join(sys.argv[1:] if argv is None else argv)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1))
     g = report["gain"]

@@ -1,9 +1,9 @@
 """JaxMARL's own IPPO / MAPPO baseline files, unmodified, trained on the simulator and evaluated.
 
-    python -m experiments.jaxmarl_baseline --file PATH/JaxMARL/baselines/IPPO/ippo_rnn.py \
-        --config experiments/jaxmarl_configs/ippo_rnn_cc4.yaml --seed 0 --out results/jaxmarl/ippo-s0
-    python -m experiments.jaxmarl_baseline --file PATH/JaxMARL/baselines/MAPPO/mappo_rnn.py \
-        --config experiments/jaxmarl_configs/mappo_rnn_cc4.yaml --seed 0 --out results/jaxmarl/mappo-s0
+    python -m experiments.studies.jaxmarl_baseline --file PATH/JaxMARL/baselines/IPPO/ippo_rnn.py \
+        --config experiments/studies/jaxmarl_configs/ippo_rnn_cc4.yaml --seed 0 --out results/jaxmarl/ippo-s0
+    python -m experiments.studies.jaxmarl_baseline --file PATH/JaxMARL/baselines/MAPPO/mappo_rnn.py \
+        --config experiments/studies/jaxmarl_configs/mappo_rnn_cc4.yaml --seed 0 --out results/jaxmarl/mappo-s0
 
 ``--file`` is a baseline file of github:FLAIROx/JaxMARL (fetched, never committed here; it imports
 distrax, hydra, omegaconf and wandb, which this package does not need). Its ``make_train(config)``
@@ -173,7 +173,7 @@ def write_reports(module, actor, a, env_steps: int, command: str, out: Path):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--file", required=True, help="a JaxMARL baseline file (baselines/IPPO/ippo_rnn.py, MAPPO/mappo_rnn.py)")
-    p.add_argument("--config", required=True, help="its config for CC4 (experiments/jaxmarl_configs/*.yaml)")
+    p.add_argument("--config", required=True, help="its config for CC4 (experiments/studies/jaxmarl_configs/*.yaml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--val-seed", type=int, default=777)
@@ -213,7 +213,7 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     commit = subprocess.run(["git", "-C", str(Path(a.file).parent), "rev-parse", "HEAD"], capture_output=True,
                             text=True).stdout.strip() or None
-    command = "python -m experiments.jaxmarl_baseline " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.studies.jaxmarl_baseline " + " ".join(sys.argv[1:] if argv is None else argv)
     print(f"training {Path(a.file).name} (JaxMARL {commit or 'commit unknown'}) on CC4, seed {a.seed}", flush=True)
     t0 = time.time()
     train = jax.jit(module.make_train(config))  # the file's own make_train: config gains NUM_UPDATES etc.

@@ -1,8 +1,8 @@
 """Robustness to the original's red teams: every blue policy against every red team, one table.
 
-    python -m experiments.red_teams --blue sleep random blind_recover results/checkpoints/cpu_long-seed0-u002100 \
+    python -m experiments.studies.red_teams --blue sleep random blind_recover results/checkpoints/cpu_long-seed0-u002100 \
         --episodes 100 --seed 12345 --out results/red_teams
-    python -m experiments.red_teams --engine cyborg --blue results/checkpoints/cpu_long-seed0-u002100 \
+    python -m experiments.studies.red_teams --engine cyborg --blue results/checkpoints/cpu_long-seed0-u002100 \
         --episodes 10 --seed 12345 --out results/red_teams        # the same on the original CybORG
 
 For each blue (a reference policy name of ``cc4_eval --policy`` or a run folder for

@@ -1,6 +1,6 @@
 """Does a learned model rank actions as the truth does? Its one-step values against rollouts of the simulator.
 
-    python -m experiments.model_ranking --checkpoints results/checkpoints/strong-seed0 \
+    python -m experiments.studies.model_ranking --checkpoints results/checkpoints/strong-seed0 \
         results/offline_model/strong-offline-s0 --base alert_triage --episodes 16 --starts 100 250 400 \
         --rollouts 4 --seed 777 --out results/model_ranking/alert_triage.json
 
@@ -103,7 +103,7 @@ def main(argv=None):
     from acdzero_jax.envs.cc4.policies import get_policy
     from acdzero_jax.envs.cc4.rollout import play
     from acdzero_jax.loading import load_agents
-    from experiments.oracle_bound import CANDIDATE_CLASSES, class_candidates, rollout_to_end
+    from experiments.studies.oracle_bound import CANDIDATE_CLASSES, class_candidates, rollout_to_end
 
     models = []
     for run in args.checkpoints:
@@ -201,7 +201,7 @@ def main(argv=None):
               "models": {run: {k: summarise(pick(run, k), k) for k in ("spearman", "top1", "gain")}
                          for run, _, _ in models},
               "cost": {"env_steps": int(env_steps), "seconds": seconds}, "rows": rows,
-              "command": "python -m experiments.model_ranking " + " ".join(sys.argv[1:] if argv is None else argv)}
+              "command": "python -m experiments.studies.model_ranking " + " ".join(sys.argv[1:] if argv is None else argv)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1))
 

@@ -1,7 +1,7 @@
 """Can the graph observation tell where red is? A supervised probe (diagnostic, true state as label).
 
-    python -m experiments.red_probe --out results/red_probe.json
-    python -m experiments.red_probe --checkpoint results/checkpoints/cpu-seed0 --out probe_cpu.json
+    python -m experiments.studies.red_probe --out results/red_probe.json
+    python -m experiments.studies.red_probe --checkpoint results/checkpoints/cpu-seed0 --out probe_cpu.json
 
 States come from ``--envs`` episodes played by a reference policy that never reads an alert
 (``blind_recover`` by default, so the labels are not shaped by a policy reacting to them), sampled
@@ -164,7 +164,7 @@ def main(argv=None):
 
     results = {"policy": args.policy, "states": int(len(red)), "train_states": int(train.sum()),
                "labels": int(valid.sum()), "red_base_rate": float(labels[valid].mean()), "probes": {},
-               "command": "python -m experiments.red_probe " + " ".join(sys.argv[1:] if argv is None else argv)}
+               "command": "python -m experiments.studies.red_probe " + " ".join(sys.argv[1:] if argv is None else argv)}
     nets = make_networks(NETWORK_PRESETS[args.net])
 
     # fresh: h + a linear head on the host keys, one network shared by the agents (agent one-hot in globals)

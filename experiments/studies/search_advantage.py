@@ -1,6 +1,6 @@
 """Ground-truth advantage of acting with the search over acting with the actor alone.
 
-    python -m experiments.search_advantage --checkpoint RUN --episodes 16 --starts 100 200 300 400 \
+    python -m experiments.studies.search_advantage --checkpoint RUN --episodes 16 --starts 100 200 300 400 \
         --horizons 20 100 --seed 777 --out results/diagnostics/search_advantage.json
 
 The simulator's state is a pytree, so it can be copied. ``--episodes`` validation episodes are
@@ -112,7 +112,7 @@ def main(argv=None):
               "starts": args.starts, "horizons": args.horizons, "search_explore": args.search_explore,
               "search_set": list(args.search_set),
               "summary": summary, "rows": rows, "wall_seconds": time.time() - t0,
-              "command": "python -m experiments.search_advantage " + " ".join(sys.argv[1:] if argv is None else argv)}
+              "command": "python -m experiments.studies.search_advantage " + " ".join(sys.argv[1:] if argv is None else argv)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1))
     for h, s in summary.items():

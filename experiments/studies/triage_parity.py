@@ -1,6 +1,6 @@
 """A triage entry's own code against ``policies.alert_triage``, decision by decision, on the same states.
 
-    python -m experiments.triage_parity --submission PATH/heuristic_v0_3 --episodes 100 --seed 12345 \
+    python -m experiments.studies.triage_parity --submission PATH/heuristic_v0_3 --episodes 100 --seed 12345 \
         --out results/triage/parity_v0_3_12345.json
 
 Plays the entry (a CC4 submission folder whose wrapper subclasses BlueFixedActionWrapper, such as
@@ -110,7 +110,7 @@ def main(argv=None):
                               on_step=parity)
     report = {"source": f"submission:{Path(a.submission).name}", "seed": a.seed, "against": "alert_triage",
               **score_stats([r["score"] for r in results]), **parity.summary(), "wall_seconds": time.time() - t0,
-              "command": "python -m experiments.triage_parity " + " ".join(sys.argv[1:] if argv is None else argv)}
+              "command": "python -m experiments.studies.triage_parity " + " ".join(sys.argv[1:] if argv is None else argv)}
     print(f"\n{report['source']}: {report['score_mean']:.1f} +- {report['score_se']:.1f} (n={report['episodes']}); "
           f"agrees with alert_triage on {100 * report['agree_fraction']:.1f} % of {report['decisions']} decisions")
     for c, k in report["classes"].items():

@@ -1,7 +1,7 @@
 """Throughput of the JAX CC4 simulator on this machine.
 
-    python -m experiments.bench_env [--batches 1 64 512 2048] [--out results/bench_env.json]
-    python -m experiments.bench_env --host --batches 1 64 1024 --out results/bench_host.json
+    python -m experiments.bench.env [--batches 1 64 512 2048] [--out results/bench_env.json]
+    python -m experiments.bench.env --host --batches 1 64 1024 --out results/bench_host.json
 
 For each batch size: env-steps/s of ``VecCC4`` (random masked blue actions, auto-reset) with and
 without building the agents' observations (flat vectors and graphs for all 5 agents) every step;
@@ -16,7 +16,7 @@ import argparse
 import json
 import sys
 
-from experiments._bench import machine_info, peak_rss_mb, print_table, run_isolated, time_fn, write_json
+from experiments.bench.common import machine_info, peak_rss_mb, print_table, run_isolated, time_fn, write_json
 
 ORIGINAL_STEPS_PER_S = 34.0  # reference.json speed_clean_sleep (one process, this kind of machine)
 
@@ -101,7 +101,7 @@ def main(argv=None):
     rows = []
     for b in a.batches:
         for w in ([False] if a.no_obs else [False, True]):
-            r = run_isolated("experiments.bench_env", ["--batches", str(b), "--env-steps", str(a.env_steps)]
+            r = run_isolated("experiments.bench.env", ["--batches", str(b), "--env-steps", str(a.env_steps)]
                              + (["--with-obs"] if w else []))
             rows.append(r)
             print(f"  batch {b:5d} obs={'yes' if w else 'no ':3s}: {r['steps_per_s']:10.0f} env-steps/s "
@@ -117,18 +117,18 @@ def main(argv=None):
           + f"; original CybORG ~{ORIGINAL_STEPS_PER_S:.0f}/s in one process -> x{best / ORIGINAL_STEPS_PER_S:.0f}")
     write_json(a.out, {"best_steps_per_s": best, "best_steps_per_s_with_obs": best_obs, "rows": rows,
                        "original_cyborg_steps_per_s": ORIGINAL_STEPS_PER_S, "machine": machine_info(),
-                       "command": "python -m experiments.bench_env " + " ".join(sys.argv[1:])})
+                       "command": "python -m experiments.bench.env " + " ".join(sys.argv[1:])})
 
 
 def host_main(a):
     rows = []
     for b in a.batches:
-        r = run_isolated("experiments.bench_env", ["--host", "--batches", str(b), "--env-steps", str(a.env_steps)])
+        r = run_isolated("experiments.bench.env", ["--host", "--batches", str(b), "--env-steps", str(a.env_steps)])
         rows.append(r)
         print(f"  batch {b:5d} (numpy interface): {r['steps_per_s']:10.0f} env-steps/s "
               f"({1e3 * r['median_call_s']:.2f} ms per step call, peak {r['peak_rss_mb']:.0f} MB)", flush=True)
     write_json(a.out, {"rows": rows, "original_cyborg_steps_per_s": ORIGINAL_STEPS_PER_S, "machine": machine_info(),
-                       "command": "python -m experiments.bench_env " + " ".join(sys.argv[1:])})
+                       "command": "python -m experiments.bench.env " + " ".join(sys.argv[1:])})
 
 
 if __name__ == "__main__":

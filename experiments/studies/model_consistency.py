@@ -1,6 +1,6 @@
 """How well a checkpoint's learned model predicts what it will see: latent rollouts against encodings.
 
-    python -m experiments.model_consistency --checkpoint RUN --rollouts 4 --seed 777 \
+    python -m experiments.studies.model_consistency --checkpoint RUN --rollouts 4 --seed 777 \
         --out results/diagnostics/model_consistency.json
 
 The search plans over the dynamics ``g``: its Q-values are the reward head's and the prediction
@@ -219,7 +219,7 @@ def main(argv=None):
     report = {"checkpoint": args.checkpoint, "seed": args.seed, "rollouts": args.rollouts,
               "env_steps": args.rollouts * n, "searching": bool(cfg.uses_search),
               **summarise(d), "wall_seconds": time.time() - t0,
-              "command": "python -m experiments.model_consistency " + " ".join(sys.argv[1:] if argv is None else argv)}
+              "command": "python -m experiments.studies.model_consistency " + " ".join(sys.argv[1:] if argv is None else argv)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1))
     print(f"root value EV {report['root_value_ev']:.3f}")

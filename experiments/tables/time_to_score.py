@@ -1,7 +1,7 @@
 """Time to score: evaluate the policy snapshots of training runs on validation seeds.
 
     python -m experiments.cc4_train --preset cpu-long --seed 0 --out runs/long-s0 --snapshot-every 150
-    python -m experiments.time_to_score --runs runs/long-s0 runs/gcn-s0 --out results/time_to_score.json
+    python -m experiments.tables.time_to_score --runs runs/long-s0 runs/gcn-s0 --out results/time_to_score.json
 
 For every run folder given, each ``snapshots/uNNNNNN`` policy (written by ``cc4_train
 --snapshot-every``) is evaluated with the official protocol (actor, sampling) on ``--episodes``
@@ -115,7 +115,7 @@ def main(argv=None):
     same = old.get("episodes") == args.episodes and old.get("seeds") == args.seeds
     report = {"episodes": args.episodes, "seeds": args.seeds, "thresholds": args.thresholds,
               "within_minutes": args.within_minutes, "runs": {},
-              "command": "python -m experiments.time_to_score " + " ".join(sys.argv[1:] if argv is None else argv)}
+              "command": "python -m experiments.tables.time_to_score " + " ".join(sys.argv[1:] if argv is None else argv)}
     labels = args.labels or [Path(r).name for r in args.runs]
     try:
         for label, run in zip(labels, map(Path, args.runs)):

@@ -1,10 +1,10 @@
 """Regression guard for the simulator's speed: two versions of the code, interleaved on one machine.
 
-    python -m experiments.bench_guard                                  # the working tree against the committed baseline revision
-    python -m experiments.bench_guard --against REV                    # the working tree against revision REV
-    python -m experiments.bench_guard --candidate REV2 --against REV   # two revisions
-    python -m experiments.bench_guard --update                         # make HEAD the committed baseline (measures nothing)
-    python -m experiments.bench_guard --against HEAD --batch 8 --steps 4 --rounds 2 --out FILE   # in miniature
+    python -m experiments.bench.guard                                  # the working tree against the committed baseline revision
+    python -m experiments.bench.guard --against REV                    # the working tree against revision REV
+    python -m experiments.bench.guard --candidate REV2 --against REV   # two revisions
+    python -m experiments.bench.guard --update                         # make HEAD the committed baseline (measures nothing)
+    python -m experiments.bench.guard --against HEAD --batch 8 --steps 4 --rounds 2 --max-rounds 2 --out FILE   # in miniature
 
 Absolute env-steps/s move by +-10 % between runs and by far more between machines, and a ratio to
 some fixed workload does not cancel the machine either (a reference workload sped up 70 % from one
@@ -24,10 +24,15 @@ but only ~0.89x pinned to one, inside the tolerance.
 
 Each round gives one paired ratio, candidate rate / baseline rate. The guard reports their median
 and a distribution-free confidence interval for it (order statistics of the sorted ratios, at the
-smallest coverage >= ``--level``; it is [min, max] up to 8 rounds). Verdict (exit status 1): the
-candidate is slower by more than ``--tolerance`` (median ratio below 0.85) *and* the interval's
-upper end is below 1 (it is slower at all); otherwise 0. The JSON written to ``--out`` holds both
-rates, the ratio, its interval, both commits, every round and the machine.
+smallest coverage >= ``--level``; it is [min, max] up to 8 rounds), and takes rounds until that
+interval lies on one side of the line ``1 - --tolerance`` (0.85): from ``--rounds`` rounds on, it
+stops as soon as the interval's upper end is below the line (REGRESSION, exit status 1) or its
+lower end at or above it (ok, 0). A ratio near the line takes more rounds, not a coin flip: a true
+0.81 against the 0.85 line (the 2026-12-20 regression) is decided once the interval has narrowed
+to exclude 0.85, run after run. If ``--max-rounds`` pass undecided, the verdict is the old rule,
+said to be undecided: REGRESSION when the median is below the line and the interval's upper end
+below 1, passed otherwise. The JSON written to ``--out`` holds both rates, the ratio, its interval,
+whether it was decided, both commits, every round and the machine.
 """
 from __future__ import annotations
 
@@ -40,7 +45,7 @@ import subprocess
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # experiments/bench/guard.py
 DEFAULT_BASELINE = "results/bench_guard.json"
 CHECKOUTS = os.path.join(os.path.expanduser("~"), ".cache", "acdzero_jax", "bench_guard")
 WORKTREE = "worktree"  # the candidate's default: the working tree as it is
@@ -65,18 +70,28 @@ def median_ci(values: list[float], level: float = 0.95) -> tuple[float, float, f
     return x[k - 1], x[n - k], coverage(k)
 
 
-def judge(ratios: list[float], tolerance: float = 0.15, level: float = 0.95) -> tuple[bool, str, dict]:
-    """(passed, message, summary) for paired candidate/baseline ratios: it fails only when the
-    median ratio is below ``1 - tolerance`` and the interval's upper end is below 1."""
+def judge(ratios: list[float], tolerance: float = 0.15, level: float = 0.95,
+          final: bool = True) -> tuple[bool | None, str, dict]:
+    """(passed, message, summary) for paired candidate/baseline ratios. Decided when the median's
+    interval lies on one side of ``1 - tolerance``: below it a regression, at or above it ok.
+    Otherwise ``passed`` is None (take another round) unless ``final``: then it fails only when the
+    median is below the line and the interval's upper end below 1."""
     med = statistics.median(ratios)
     low, high, coverage = median_ci(ratios, level)
-    summary = {"ratio": med, "ci_low": low, "ci_high": high, "ci_coverage": coverage, "tolerance": tolerance}
+    line = 1.0 - tolerance
+    decided = high < line or low >= line
+    summary = {"ratio": med, "ci_low": low, "ci_high": high, "ci_coverage": coverage, "tolerance": tolerance,
+               "decided": decided, "n_rounds": len(ratios)}
     what = f"candidate / baseline {med:.3f} (median of {len(ratios)} paired rounds, {coverage:.1%} CI [{low:.3f}, {high:.3f}])"
-    if med < 1.0 - tolerance and high < 1.0:
+    if high < line:
         return False, f"REGRESSION: {what}: more than {tolerance:.0%} slower", summary
-    if med < 1.0 - tolerance:
-        return True, f"inconclusive, passed: {what}: the interval reaches 1", summary
-    return True, f"ok: {what}", summary
+    if low >= line:
+        return True, f"ok: {what}", summary
+    if not final:
+        return None, f"undecided: {what}", summary
+    if med < line and high < 1.0:
+        return False, f"REGRESSION (undecided at the last round): {what}: the median is more than {tolerance:.0%} slower", summary
+    return True, f"inconclusive, passed: {what}: the interval straddles {line:.2f}", summary
 
 
 # --- the timed process ---------------------------------------------------------------------------
@@ -186,19 +201,23 @@ def baseline_commit(path: str) -> str:
 
 
 def measure(candidate: dict, baseline: dict, batch: int, steps: int, rounds: int, calls: int,
+            max_rounds: int | None = None, tolerance: float = 0.15, level: float = 0.95,
             timeout: int = 900, progress=print) -> list[dict]:
-    """``rounds`` paired rounds, the order alternating; each side a fresh process per round."""
+    """Paired rounds, the order alternating, each side a fresh process per round: ``rounds`` of
+    them, then more until :func:`judge` decides or ``max_rounds`` (default ``rounds``) are done."""
     out = []
-    for r in range(rounds):
+    for r in range(max(rounds, max_rounds or rounds)):
         sides = (("candidate", candidate), ("baseline", baseline))
         res = {name: _run_worker(side["tree"], batch, steps, calls, timeout)
                for name, side in (sides if r % 2 == 0 else sides[::-1])}
         ratio = res["candidate"]["rate"] / res["baseline"]["rate"]
         out.append({"candidate": res["candidate"]["rate"], "baseline": res["baseline"]["rate"], "ratio": ratio,
                     "cpu_ratio": res["candidate"]["cpu_rate"] / res["baseline"]["cpu_rate"], "first": sides[r % 2][0]})
-        progress(f"  round {r + 1}/{rounds}: candidate {res['candidate']['rate']:,.0f}, baseline "
+        progress(f"  round {r + 1}: candidate {res['candidate']['rate']:,.0f}, baseline "
                  f"{res['baseline']['rate']:,.0f} env-steps/s, ratio {ratio:.3f} (per CPU-s: "
                  f"{out[-1]['cpu_ratio']:.3f})", flush=True)
+        if r + 1 >= rounds and judge([o["ratio"] for o in out], tolerance, level, final=False)[0] is not None:
+            break
     return out
 
 
@@ -210,7 +229,8 @@ def main(argv=None) -> int:
     p.add_argument("--batch", type=int, default=512)
     p.add_argument("--steps", type=int, default=50, help="steps per timed call")
     p.add_argument("--calls", type=int, default=3, help="timed calls per process (their median is its rate)")
-    p.add_argument("--rounds", type=int, default=10, help="paired rounds (two processes each)")
+    p.add_argument("--rounds", type=int, default=6, help="paired rounds before a verdict may be drawn (two processes each)")
+    p.add_argument("--max-rounds", type=int, default=30, help="rounds at most while the interval straddles the line")
     p.add_argument("--tolerance", type=float, default=0.15, help="allowed slowdown of the candidate (fraction)")
     p.add_argument("--level", type=float, default=0.95, help="confidence level of the ratio's interval")
     p.add_argument("--out", default="results/bench_guard_last.json", help="where this run's JSON goes")
@@ -220,20 +240,22 @@ def main(argv=None) -> int:
     if a.worker:
         print(json.dumps(_worker(a.batch, a.steps, a.calls)))
         return 0
-    for name in ("batch", "steps", "calls", "rounds"):
+    for name in ("batch", "steps", "calls", "rounds", "max_rounds"):
         if getattr(a, name) < 1:
-            p.error(f"--{name} must be >= 1, got {getattr(a, name)}")
+            p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    if a.max_rounds < a.rounds:
+        p.error(f"--max-rounds ({a.max_rounds}) must be >= --rounds ({a.rounds})")
     if not 0.0 < a.tolerance < 1.0 or not 0.0 < a.level < 1.0:
         p.error("--tolerance and --level must lie in (0, 1)")
 
-    from experiments._bench import machine_info, write_json
+    from experiments.bench.common import machine_info, write_json
 
     try:
         if a.update:
             commit = resolve("HEAD" if a.candidate == WORKTREE else a.candidate)
             write_json(a.baseline, {"baseline_commit": commit, "subject": _git("log", "-1", "--format=%s", commit),
                                     "date": time.strftime("%Y-%m-%d"),
-                                    "how": "python -m experiments.bench_guard compares the working tree with this commit"})
+                                    "how": "python -m experiments.bench.guard compares the working tree with this commit"})
             print(f"baseline revision is now {commit[:10]} ({a.baseline})")
             return 0
         candidate = _describe(a.candidate)
@@ -241,9 +263,9 @@ def main(argv=None) -> int:
     except ValueError as e:
         p.error(str(e))
     print(f"candidate: {candidate['label']} ({candidate['commit'][:10]}{', with uncommitted changes' if candidate['dirty'] else ''}); "
-          f"baseline: {baseline['label']} ({baseline['commit'][:10]}); {a.rounds} rounds of batch {a.batch} x "
+          f"baseline: {baseline['label']} ({baseline['commit'][:10]}); {a.rounds} to {a.max_rounds} rounds of batch {a.batch} x "
           f"{a.steps} steps x {a.calls} calls", flush=True)
-    rounds = measure(candidate, baseline, a.batch, a.steps, a.rounds, a.calls)
+    rounds = measure(candidate, baseline, a.batch, a.steps, a.rounds, a.calls, a.max_rounds, a.tolerance, a.level)
     passed, message, summary = judge([r["ratio"] for r in rounds], a.tolerance, a.level)
     cand_rate = statistics.median(r["candidate"] for r in rounds)
     base_rate = statistics.median(r["baseline"] for r in rounds)
@@ -257,7 +279,7 @@ def main(argv=None) -> int:
         "cpu_time_ratio": statistics.median(r["cpu_ratio"] for r in rounds), "rounds": rounds,
         "batch": a.batch, "steps": a.steps, "calls": a.calls, "cpu_affinity": affinity,
         "date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine_info(),
-        "command": "python -m experiments.bench_guard " + " ".join(sys.argv[1:] if argv is None else argv)})
+        "command": "python -m experiments.bench.guard " + " ".join(sys.argv[1:] if argv is None else argv)})
     return 0 if passed else 1
 
 

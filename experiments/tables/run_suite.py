@@ -1,15 +1,15 @@
 """Run the training + evaluation jobs behind RESULTS.md, resumably, one or more workers at a time.
 
-    python -m experiments.run_suite [--suite tables|small] [--root DIR] [--only NAME ...] [--list] [--smoke]
+    python -m experiments.tables.run_suite [--suite tables|small] [--root DIR] [--only NAME ...] [--list] [--smoke]
 
 Two suites. ``tables`` (the default; plan ``results/tables/PLAN.md``) re-makes the paper's tables
 at the recipe's budget: each job trains with ``experiments.cc4_train`` for 60 minutes of training
 wall-clock (``--max-minutes 60``) into ``ROOT/NAME``, keeping policy snapshots; then the run's
-checkpoint is *chosen* on the validation seed 777 (``experiments.time_to_score --within-minutes
+checkpoint is *chosen* on the validation seed 777 (``experiments.tables.time_to_score --within-minutes
 60``: the best 50-episode score of the snapshots made within the hour), copied into the run folder
 (the final policy moves to ``ROOT/NAME/final/``), evaluated once with ``experiments.cc4_eval``
 (100 episodes, seed 12345: ``eval.json``; ACDZero also with the search, ``eval_search.json``), and
-the run is archived (``experiments.archive_run --keep-state``: compacted metrics; checkpoint/,
+the run is archived (``experiments.tables.archive_run --keep-state``: compacted metrics; checkpoint/,
 snapshots/ and final/ stay on disk, outside git). A run whose training stops at a non-finite value
 (``cc4_train``'s exit status 3 and ``diverged.json``) ends there: it is selected among the snapshots
 it made and reported with the time it trained, and not resumed (the plan's rule, PLAN.md). The ACDZero rows are the recipe's own three seeds
@@ -25,7 +25,7 @@ a session's workers cleanly, ``touch ROOT/.suite.stop``: each finishes the job i
 selection, evaluation) and takes no other; remove the file to let the next ones run on. ``--smoke`` checks
 the pipeline in a minute: each job's preset becomes ``smoke``, training stops at 32 env-steps and
 each evaluation plays 2 episodes (into ROOT, which must then not be a results folder).
-``experiments.paper_tables`` turns the results into tables.
+``experiments.tables.paper_tables`` turns the results into tables.
 """
 from __future__ import annotations
 
@@ -224,7 +224,7 @@ def select(py, out: Path, job: Job, log: Path, smoke: bool) -> int:
         if old.get("episodes") == SELECT_EPISODES and old.get("seeds") == [SELECT_SEED]:
             old["runs"] = {out.name: r for r in old["runs"].values()}
             tts.write_text(json.dumps(old, indent=1))
-    cmd = [py, "-m", "experiments.time_to_score", "--runs", str(trained), "--labels", out.name,
+    cmd = [py, "-m", "experiments.tables.time_to_score", "--runs", str(trained), "--labels", out.name,
            "--episodes", "2" if smoke else str(SELECT_EPISODES), "--seeds", str(SELECT_SEED),
            "--thresholds", *THRESHOLDS, "--within-minutes", str(WITHIN_MINUTES), "--out", str(tts)]
     if smoke:
@@ -284,7 +284,7 @@ def run_job(py, name: str, job: Job, out: Path, tables: bool, smoke: bool) -> li
                 str(2 if smoke else EVAL_EPISODES), "--seed", str(EVAL_SEED), "--out", str(out / fname), *extra], log):
             failed.append(f"{name} ({fname})")
     if tables and (not job.source or smoke) and not failed and (out / "metrics.jsonl").exists():
-        if run([py, "-m", "experiments.archive_run", "--keep-state", str(out)], log):
+        if run([py, "-m", "experiments.tables.archive_run", "--keep-state", str(out)], log):
             failed.append(f"{name} (archive)")
     return failed
 

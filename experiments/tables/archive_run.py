@@ -1,6 +1,6 @@
 """Make finished run folders fit to commit (``checkpoint.archive_run``).
 
-    python -m experiments.archive_run results/levers/teacher_alerted_floor25-s1 [RUN ...]
+    python -m experiments.tables.archive_run results/levers/teacher_alerted_floor25-s1 [RUN ...]
 
 Gzips each run's ``metrics.jsonl`` (floats kept to 6 significant digits; the reports' figures are
 unchanged) and removes the resumable ``checkpoint/`` and the ``snapshots/``, keeping the config,

@@ -1,7 +1,7 @@
 """Fidelity report: the same policies on the JAX simulator and on the original CybORG.
 
-    python -m experiments.fidelity --episodes 20 [--checkpoint RUN_DIR] [--margin 0.1] [--out results/fidelity.md]
-    python -m experiments.fidelity --red discovery_fsm --policies sleep random --episodes 30 --out results/red_teams/fidelity_discovery_fsm.md
+    python -m experiments.studies.fidelity --episodes 20 [--checkpoint RUN_DIR] [--margin 0.1] [--out results/fidelity.md]
+    python -m experiments.studies.fidelity --red discovery_fsm --policies sleep random --episodes 30 --out results/red_teams/fidelity_discovery_fsm.md
 
 For each policy (sleep, random over unmasked indices, random over all indices, and the given
 checkpoint's actor), runs ``--episodes`` episodes of the official protocol on both engines (JAX:
@@ -102,7 +102,7 @@ def main(argv=None):
 
 def write_report(path: Path, rows, a, argv):
     path.parent.mkdir(parents=True, exist_ok=True)
-    cmd = "python -m experiments.fidelity " + " ".join(sys.argv[1:] if argv is None else argv)
+    cmd = "python -m experiments.studies.fidelity " + " ".join(sys.argv[1:] if argv is None else argv)
     lines = [
         "# Fidelity: JAX simulator vs. the original CybORG CC4", "",
         f"Command: `{cmd}`  ",
