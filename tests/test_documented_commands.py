@@ -229,11 +229,9 @@ def miniature(module, argv, run_dir):
         argv = argv + ["--quick"]
     elif name == "rule_ablation":  # two episodes a variant; a search's best.json the docs make first: the committed vector
         argv = _opt(_opt(argv, "--episodes", 2), "--batch", 2)
-        params = argv[argv.index("--params") + 1]
-        if not os.path.exists(params):
-            committed = os.path.join(ROOT, params)
-            argv = _opt(argv, "--params", committed if os.path.exists(committed) else
-                        os.path.join(ROOT, "acdzero_jax", "envs", "cc4", "data", "tuned_triage.json"))
+        committed = os.path.join(ROOT, argv[argv.index("--params") + 1])  # the commands run from the scratch folder
+        argv = _opt(argv, "--params", committed if os.path.exists(committed) else
+                    os.path.join(ROOT, "acdzero_jax", "envs", "cc4", "data", "tuned_triage.json"))
     elif name == "policy_search":  # one generation of three vectors on two episodes, validated on two
         for flag, v in (("--generations", 1), ("--population", 3), ("--elite", 1), ("--episodes", 2),
                         ("--chunk", 3), ("--val-episodes", 2)):
@@ -296,6 +294,14 @@ def test_documented_command_runs_in_miniature(doc, module, argv, workspace, monk
             pytest.skip(f"CybORG is not installed ({e})")
         folder = mini[0] if module == "experiments.cyborg_official" else (
             mini[mini.index("--submission") + 1] if "--submission" in mini else None)
+        if module == "experiments.cyborg_official" and folder.startswith("runs/sub_"):
+            # a submission the docs build first (build_submission --policy NAME --out runs/sub_NAME)
+            from experiments import build_submission
+
+            folder = str(ws / folder)
+            mini = [folder] + mini[1:]
+            if not os.path.exists(folder):
+                assert build_submission.main(["--policy", os.path.basename(folder)[4:], "--out", folder]) == 0
         if folder is not None and not os.path.exists(folder):
             pytest.skip("set ACDZERO_SUBMISSION (PUNCH's entry) or ACDZERO_TRIAGE_ENTRY (the triage heuristic) to a CC4 "
                         "submission folder (their code is not in this repository)")

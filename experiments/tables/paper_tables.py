@@ -87,7 +87,8 @@ REFERENCE_ROWS = [("sleep", "Sleep (reference policy)"),
 # the recipe's tables also show the policy its learners distil (aux.teacher)
 RECIPE_REFERENCE_ROWS = REFERENCE_ROWS + [
     ("analyse_alerted_restore", "Analyse -> Restore, alerted hosts first (reference policy: the recipe's teacher)"),
-    ("alert_triage", "Triage: Restore root, Remove user shells, decoys (reference policy: the best public heuristic's rules)")]
+    ("alert_triage", "Triage: Restore root, Remove user shells, decoys (reference policy: the best public heuristic's rules)"),
+    ("tuned_triage", "Tuned triage: the rule set policy_search found (reference policy)")]
 _RUN = re.compile(r"^(?P<group>.+)-s(?P<seed>\d+)$")
 
 
