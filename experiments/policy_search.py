@@ -35,6 +35,7 @@ import numpy as np
 from acdzero_jax.envs.cc4 import rules
 from acdzero_jax.envs.cc4.env import CC4Config, CC4Env
 from acdzero_jax.envs.cc4.rollout import run_episodes
+from acdzero_jax.evaluation.stats import mean_ci
 
 SCHEMA = 1
 
@@ -126,10 +127,10 @@ def generation(state: dict, a, scorer) -> dict:
     elite = pop[order[:a.elite]]
     new_mean = a.smoothing * elite.mean(0) + (1 - a.smoothing) * mean
     new_std = np.maximum(a.smoothing * elite.std(0) + (1 - a.smoothing) * std, a.min_sigma)
-    diff = scores[0] - scores[1]  # the mean vector - alert_triage, paired over the episodes
+    diff = mean_ci(scores[0] - scores[1])  # the mean vector - alert_triage, paired over the episodes
     line = {"generation": g, "best": float(means[order[0]]), "population_mean": float(means.mean()),
             "mean_vector": float(means[0]), "alert_triage": float(means[1]),
-            "mean_minus_triage": float(diff.mean()), "mean_minus_triage_se": float(diff.std(ddof=1) / np.sqrt(len(diff))),
+            "mean_minus_triage": diff["mean"], "mean_minus_triage_se": diff["se"],
             "std_mean": float(new_std.mean()), "episodes_per_s": float(scores.size / seconds), "seconds": seconds}
     hall = state["hall"] + [{"generation": g, "params": pop[i].tolist(), "train_score": float(means[i]),
                              "role": "mean" if i == 0 else "draw"} for i in (order[:3].tolist() + [0])
@@ -154,9 +155,9 @@ def validate(state: dict, a) -> dict:
     base = scores[0]
     rows = []
     for p, s in zip(uniq, scores[1:]):
-        d = s - base
-        rows.append({**p, "val_score": float(s.mean()), "val_se": float(s.std(ddof=1) / np.sqrt(len(s))),
-                     "val_minus_triage": float(d.mean()), "val_minus_triage_se": float(d.std(ddof=1) / np.sqrt(len(d)))})
+        own, d = mean_ci(s), mean_ci(s - base)
+        rows.append({**p, "val_score": own["mean"], "val_se": own["se"],
+                     "val_minus_triage": d["mean"], "val_minus_triage_se": d["se"]})
     rows.sort(key=lambda r: -r["val_score"])
     best = rows[0]
     return {"schema": SCHEMA, "detection": a.detection, "val_seed": a.val_seed, "val_episodes": a.val_episodes,

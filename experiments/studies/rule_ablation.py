@@ -25,6 +25,7 @@ from acdzero_jax.envs.cc4 import rules
 from acdzero_jax.envs.cc4.env import CC4Config, CC4Env
 from acdzero_jax.envs.cc4.rollout import episode_runner
 from acdzero_jax.evaluation.protocol import collect_for_metrics, evaluate_jax
+from acdzero_jax.evaluation.stats import mean_ci
 
 
 def parse_args(argv=None):
@@ -39,11 +40,6 @@ def parse_args(argv=None):
     if a.episodes < 2 or a.batch < 1:
         p.error("--episodes must be >= 2 and --batch >= 1")
     return a
-
-
-def _paired(a: np.ndarray, b: np.ndarray) -> dict:
-    d = a - b
-    return {"mean": float(d.mean()), "se": float(d.std(ddof=1) / np.sqrt(len(d)))}
 
 
 def ablations(tuned: np.ndarray, tolerance: float) -> dict[str, np.ndarray]:
@@ -81,9 +77,9 @@ def main(argv=None):
         rows.append({"variant": name, "knob": knob,
                      "value": None if knob is None else float(tuned[rules.INDEX[knob]]),
                      "alert_triage_value": None if knob is None else float(base[rules.INDEX[knob]]),
-                     "score": float(s.mean()), "se": float(s.std(ddof=1) / np.sqrt(len(s))),
-                     "minus_tuned": _paired(s, scores["tuned"]) if name != "tuned" else None,
-                     "minus_alert_triage": _paired(s, scores["alert_triage"]) if name != "alert_triage" else None,
+                     "score": mean_ci(s)["mean"], "se": mean_ci(s)["se"],
+                     "minus_tuned": mean_ci(s - scores["tuned"]) if name != "tuned" else None,
+                     "minus_alert_triage": mean_ci(s - scores["alert_triage"]) if name != "alert_triage" else None,
                      "scores": s.tolist()})
     knobs = sorted((r for r in rows if r["knob"]), key=lambda r: r["minus_tuned"]["mean"])
     rows = [r for r in rows if not r["knob"]] + knobs

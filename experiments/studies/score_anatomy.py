@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from acdzero_jax.envs.cc4 import constants as C
+from acdzero_jax.evaluation.stats import mean_ci
 
 ROOT = Path(__file__).resolve().parents[2]  # experiments/studies/score_anatomy.py
 HQ = ("PAZ", "ADM", "OFF")
@@ -51,7 +52,7 @@ ROWS = (
     ("`strong-seed0` (our submission)", "defender", "results/checkpoints/strong-seed0/eval.json",
      "results/checkpoints/strong-seed0/cyborg_12345.json"),
     *((f"ceiling `{c}`", "ceiling", f"results/ceilings/{c}.json",
-       f"results/ceilings/cyborg/{c}_12345.json") for c in CEILING_NAMES),
+       f"results/ceilings/cyborg_runs/{c}_12345.json") for c in CEILING_NAMES),
 )
 
 
@@ -111,8 +112,7 @@ def paired(a: dict, b: dict) -> dict | None:
     """``a - b`` over the same episodes (mean, standard error), or None if they are not the same episodes."""
     if a["seed"] != b["seed"] or len(a["scores"]) != len(b["scores"]) or not a["scores"]:
         return None
-    d = np.asarray(a["scores"]) - np.asarray(b["scores"])
-    return {"mean": float(d.mean()), "se": float(d.std(ddof=1) / np.sqrt(len(d))), "n": int(len(d))}
+    return mean_ci(np.asarray(a["scores"]) - np.asarray(b["scores"]))
 
 
 def _cell(a: dict | None, part: str) -> str:

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # CybORG official loop (summary.json, 100 ep.), the paper's group
 ROWS = (
     ("ceiling: perfect detection (told the true red sessions; a bound, not a defender)",
-     "results/ceilings/perfect_detection.json", "results/ceilings/cyborg/perfect_detection_12345.json", None, None),
+     "results/ceilings/perfect_detection.json", "results/ceilings/cyborg_runs/perfect_detection_12345.json", None, None),
     ("`tuned_triage` (rule set found by `policy_search`; blue's view)",
      "results/policy_search/tuned_triage_12345.json", "results/policy_search/cyborg_tuned_triage_12345.json",
      "results/policy_search/cyborg_official_12345/summary.json", None),

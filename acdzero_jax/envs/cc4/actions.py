@@ -107,6 +107,13 @@ SLEEP_INDEX = np.array([int(np.where((ACTION_VERB[a] == C.B_SLEEP) & ~ACTION_IS_
                         for a in range(C.N_BLUE)], dtype=np.int32)  # [49, 49, 49, 49, 145]
 MONITOR_INDEX = np.array([int(np.where(ACTION_VERB[a] == C.B_MONITOR)[0][0]) for a in range(C.N_BLUE)],
                          dtype=np.int32)
+ACTION_HOST_OR_0 = np.maximum(ACTION_HOST, 0)  # [5, A]: an index into per-host arrays (0 for non-host actions)
+ACTION_ON_SERVER = C.HOST_IS_SERVER[ACTION_HOST_OR_0] & (ACTION_HOST >= 0)  # [5, A]: a host action on a server
+
+
+def verb_mask(verb: int) -> np.ndarray:
+    """bool[5, A]: the agents' (non-padding) actions of ``verb`` -- the tables rule sets gather with."""
+    return (ACTION_VERB == verb) & ~ACTION_IS_PADDING
 
 
 def first_index(agent: int, verb: int) -> int:

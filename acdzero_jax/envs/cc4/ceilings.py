@@ -33,22 +33,17 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
-import numpy as np
 
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4.policies import first_tier, triage_tiers
-from acdzero_jax.envs.cc4.sampling import choose_uniform
+from acdzero_jax.envs.cc4.sampling import sample_target
 from acdzero_jax.envs.cc4.state import RedTruth
 
-_HOST = jnp.asarray(np.maximum(A.ACTION_HOST, 0))
-_VALID = ~jnp.asarray(A.ACTION_IS_PADDING)
-_REMOVE = jnp.asarray(A.ACTION_VERB == C.B_REMOVE) & _VALID
-_RESTORE = jnp.asarray(A.ACTION_VERB == C.B_RESTORE) & _VALID
-_DECOY = jnp.asarray(A.ACTION_VERB == C.B_DECOY) & _VALID
-_ON_SERVER = jnp.asarray(C.HOST_IS_SERVER[np.maximum(A.ACTION_HOST, 0)] & (A.ACTION_HOST >= 0))
+_HOST = jnp.asarray(A.ACTION_HOST_OR_0)
+_REMOVE, _RESTORE, _DECOY = (jnp.asarray(A.verb_mask(v)) for v in (C.B_REMOVE, C.B_RESTORE, C.B_DECOY))
+_ON_SERVER = jnp.asarray(A.ACTION_ON_SERVER)
 MAX_DECOYS = 4  # decoy kinds a host can carry (Apache, Tomcat, Haraka, Vsftpd)
 SURVIVOR_WINDOW = 2  # steps after a Remove in which red still there means the Remove missed it
 
@@ -104,9 +99,7 @@ def ceiling_target(obs, truth: RedTruth, mask, options: CeilingOptions = Ceiling
 def ceiling_policy(options: CeilingOptions = CeilingOptions()):
     """``policy(obs, truth, mask, key) -> int32[5]`` sampling :func:`ceiling_target` under ``options``."""
     def policy(obs, truth, mask, key):
-        target = ceiling_target(obs, truth, mask, options)
-        idx, _ = choose_uniform(target > 0, jax.random.uniform(key, mask.shape[:-1]))
-        return idx.astype(jnp.int32)
+        return sample_target(ceiling_target(obs, truth, mask, options), key)
     return policy
 
 

@@ -50,17 +50,15 @@ from flax import struct
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import rules
-from acdzero_jax.envs.cc4.sampling import choose_uniform
+from acdzero_jax.envs.cc4.sampling import choose_uniform, sample_target
 
 _SLEEP = jnp.asarray(A.SLEEP_INDEX)
 _N = jnp.asarray(A.N_ACTIONS)
-_RECOVER = jnp.asarray((A.ACTION_VERB == C.B_REMOVE) | (A.ACTION_VERB == C.B_RESTORE)) & ~jnp.asarray(A.ACTION_IS_PADDING)
-_RESTORE = jnp.asarray(A.ACTION_VERB == C.B_RESTORE) & ~jnp.asarray(A.ACTION_IS_PADDING)
-_HOST = jnp.asarray(np.maximum(A.ACTION_HOST, 0))
-_ANALYSE = jnp.asarray(A.ACTION_VERB == C.B_ANALYSE) & ~jnp.asarray(A.ACTION_IS_PADDING)
-_REMOVE = jnp.asarray(A.ACTION_VERB == C.B_REMOVE) & ~jnp.asarray(A.ACTION_IS_PADDING)
-_DECOY = jnp.asarray(A.ACTION_VERB == C.B_DECOY) & ~jnp.asarray(A.ACTION_IS_PADDING)
-_ON_SERVER = jnp.asarray(C.HOST_IS_SERVER[np.maximum(A.ACTION_HOST, 0)] & (A.ACTION_HOST >= 0))
+_RESTORE, _REMOVE, _ANALYSE, _DECOY = (jnp.asarray(A.verb_mask(v)) for v in (C.B_RESTORE, C.B_REMOVE, C.B_ANALYSE,
+                                                                            C.B_DECOY))
+_RECOVER = _REMOVE | _RESTORE
+_HOST = jnp.asarray(A.ACTION_HOST_OR_0)
+_ON_SERVER = jnp.asarray(A.ACTION_ON_SERVER)
 _HARAKA = 2  # BlueObservation.decoys columns: Apache, Tomcat, Haraka, Vsftpd
 
 
@@ -271,25 +269,20 @@ def alert_triage_target(obs, mask, options: TriageOptions = TriageOptions()):
     return first_tier(obs, t.restore, t.remove, t.aimed & _ON_SERVER, t.aimed, t.decoy, t.oldest)
 
 
-def _sample(target, mask, key):
-    idx, _ = choose_uniform(target > 0, jax.random.uniform(key, mask.shape[:-1]))
-    return idx.astype(jnp.int32)
-
-
 def analyse_alerted_restore(obs, mask, key):
     """Samples ``analyse_alerted_restore_target``: the loop, Analysing alerted hosts first."""
-    return _sample(analyse_alerted_restore_target(obs, mask), mask, key)
+    return sample_target(analyse_alerted_restore_target(obs, mask), key)
 
 
 def analyse_oldest_restore(obs, mask, key):
     """Samples ``analyse_restore_target``: ``analyse_restore`` without the hosts' order."""
-    return _sample(analyse_restore_target(obs, mask), mask, key)
+    return sample_target(analyse_restore_target(obs, mask), key)
 
 
 def alert_triage_policy(options: TriageOptions = TriageOptions()):
     """The reference policy sampling ``alert_triage_target`` under ``options``."""
     def policy(obs, mask, key):
-        return _sample(alert_triage_target(obs, mask, options), mask, key)
+        return sample_target(alert_triage_target(obs, mask, options), key)
     return policy
 
 
@@ -311,7 +304,7 @@ def tuned_triage_target(obs, mask):
 
 
 def tuned_triage(obs, mask, key):
-    return _sample(tuned_triage_target(obs, mask), mask, key)
+    return sample_target(tuned_triage_target(obs, mask), key)
 
 POLICIES = {"sleep": sleep, "random": random, "random_unmasked": random_unmasked,
             "blind_recover": blind_recover, "alert_restore": alert_restore,

@@ -32,7 +32,7 @@ from flax import struct
 
 from acdzero_jax.envs.cc4 import actions as A
 from acdzero_jax.envs.cc4 import constants as C
-from acdzero_jax.envs.cc4.sampling import choose_uniform
+from acdzero_jax.envs.cc4.sampling import sample_target
 
 # name: what the feature is, for the candidate action (agent, index); all 0 where it does not apply
 FEATURES = {
@@ -64,10 +64,7 @@ NAMES = (*FEATURES, "max_decoys")  # the parameter vector's entries, in order
 N_PARAMS = len(NAMES)
 INDEX = {n: i for i, n in enumerate(NAMES)}
 
-_VALID = ~np.asarray(A.ACTION_IS_PADDING)
-_V = np.asarray(A.ACTION_VERB)
-_is = lambda verb: jnp.asarray((_V == verb) & _VALID)  # noqa: E731
-_HOST = jnp.asarray(np.maximum(A.ACTION_HOST, 0))
+_HOST = jnp.asarray(A.ACTION_HOST_OR_0)
 _TO = jnp.asarray(np.maximum(A.ACTION_PAIR_TO, 0))
 _FROM = jnp.asarray(np.maximum(A.ACTION_PAIR_FROM, 0))
 _GREEN_USES = jnp.asarray(C.GREEN_DEST | C.GREEN_DEST.transpose(0, 2, 1))  # [phase, a, b]: green talks a <-> b
@@ -137,12 +134,12 @@ def _tables(obs, max_decoys) -> tuple[dict, dict, dict]:
 
 def _gather(per_verb: dict, dtype, fill) -> jax.Array:
     """[5, A]: each action's entry of ``per_verb`` {verb: [H] (host verbs) | [S, S] (pairs) | []}."""
-    out = jnp.full(_V.shape, fill, dtype)
+    out = jnp.full(A.ACTION_VERB.shape, fill, dtype)
     for verb, table in per_verb.items():
         table = jnp.asarray(table, dtype)
         value = (table[_FROM, _TO] if table.ndim == 2 else table[_HOST] if table.ndim == 1
-                 else jnp.broadcast_to(table, _V.shape))
-        out = jnp.where(_is(verb), value, out)
+                 else jnp.broadcast_to(table, A.ACTION_VERB.shape))
+        out = jnp.where(jnp.asarray(A.verb_mask(verb)), value, out)
     return out
 
 
@@ -186,8 +183,7 @@ def rule_target(params, obs, mask) -> jax.Array:
 
 def rule_policy(params, obs, mask, key) -> jax.Array:
     """int32[5]: a draw of :func:`rule_target` (the reference-policy signature, params first)."""
-    idx, _ = choose_uniform(rule_target(params, obs, mask) > 0, jax.random.uniform(key, mask.shape[:-1]))
-    return idx.astype(jnp.int32)
+    return sample_target(rule_target(params, obs, mask), key)
 
 
 TRIAGE_WEIGHTS = {"restore_esc": 100.0, "restore_cmd": -50.0, "remove_cmd": 90.0, "remove_again": -50.0,

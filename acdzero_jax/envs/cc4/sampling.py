@@ -5,8 +5,17 @@ uniforms of a step in one ``jax.random.uniform`` call keeps the step's random-nu
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import lax
+
+
+def sample_target(target: jnp.ndarray, key) -> jnp.ndarray:
+    """int32[...]: a uniform draw from the support of each row of ``target`` (f32[..., A], a rule
+    set's choice as a distribution, e.g. ``policies.alert_triage_target``). The one helper here
+    that draws its uniforms itself, from ``key``: a reference policy's whole step."""
+    idx, _ = choose_uniform(target > 0, jax.random.uniform(key, target.shape[:-1]))
+    return idx.astype(jnp.int32)
 
 
 def choose_uniform(mask: jnp.ndarray, u: jnp.ndarray):
