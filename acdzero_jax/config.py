@@ -90,6 +90,10 @@ class CapacityConfig:
 
 
 TEACHERS = ("analyse_oldest_restore", "analyse_alerted_restore", "alert_triage", "tuned_triage")  # policies.TEACHER_TARGETS
+# the ceilings a teacher may be told the truth by (``envs.cc4.ceilings.CEILINGS``, tested equal)
+TRUTH_TEACHERS = ("perfect_detection", "perfect_detection-no_decoys", "perfect_detection-decoys2",
+                  "perfect_detection-decoys4", "perfect_detection-blue_timing", "perfect_detection-restore_survivors",
+                  "restore_everywhere")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,6 +129,19 @@ class AuxConfig:
     teacher_anneal: float = 0.5
     teacher_floor: float = 0.0
     teacher: str = "analyse_oldest_restore"
+    # The teacher told the truth (DAgger with a privileged expert; issue 59): "" (off) or a ceiling
+    # name (``TRUTH_TEACHERS``). The teacher's target is then, per agent and step, that ceiling's
+    # choice where it Restores or Removes -- red is on one of the agent's hosts, read from the true
+    # state -- and ``teacher``'s (blue view) elsewhere (``training.privileged``). The actor never
+    # sees the truth: it learns the blue-view action closest to acting on it. Needs ``teacher_coef``.
+    teacher_truth: str = ""
+    # The asymmetric critic (Pinto et al. 2018; MAPPO's centralised value): a value head reading the
+    # latent (without shaping it) beside the true state of the agent's hosts -- red there, red root
+    # there, a service degraded (``training.privileged.truth_features``). Its values replace the
+    # actor's critic in PPO's advantages and in every value target (``f``'s value and the unroll's
+    # learn its lambda-returns); it is trained on the same targets. The actor, the search and the
+    # deployed policy never read it (``NetworkConfig.truth_critic``, turned on by this).
+    truth_critic: bool = False
     # Zone credit: each agent is trained on ``team_credit`` x the team reward plus ``1 -
     # team_credit`` x its own zone's share of it (the penalties of its subnets' greens and Impacts,
     # and its own Restore costs: ``ppo.zone_reward``; the undefended subnets' go to no agent). 1.0 is
@@ -146,6 +163,10 @@ class AuxConfig:
             raise ValueError(f"AuxConfig.teacher must be one of {TEACHERS}, got {self.teacher!r}")
         if not 0.0 <= self.teacher_floor <= 1.0:
             raise ValueError(f"AuxConfig.teacher_floor must be in [0, 1], got {self.teacher_floor}")
+        if self.teacher_truth and self.teacher_truth not in TRUTH_TEACHERS:
+            raise ValueError(f"AuxConfig.teacher_truth must be '' or one of {TRUTH_TEACHERS}, got {self.teacher_truth!r}")
+        if self.teacher_truth and not self.teacher_coef:
+            raise ValueError("AuxConfig.teacher_truth tells the teacher the truth: it needs aux.teacher_coef > 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,6 +232,8 @@ class TrainConfig:
         if self.aux.red_probe_coef and self.algo not in ("acdzero", "gcn_ppo"):
             raise ValueError(f"aux.red_probe_coef needs a graph learner with per-host keys (acdzero, gcn_ppo), "
                              f"got algo {self.algo!r}")
+        if self.aux.truth_critic and self.algo == "dqn_flat":
+            raise ValueError("aux.truth_critic is an actor-critic's value: it needs an actor-critic algo, not dqn_flat")
         if self.aux.teacher_coef and self.algo == "dqn_flat":
             raise ValueError("aux.teacher_coef distils into an actor: it needs an actor-critic algo, not dqn_flat")
 
@@ -232,6 +255,8 @@ class TrainConfig:
         rep = {"acdzero": "gnn", "gcn_ppo": "gcn", "ppo_flat": "mlp", "dqn_flat": "mlp"}[cfg.algo]
         if cfg.net.representation != rep and cfg.algo != "acdzero":
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, representation=rep))
+        if cfg.aux.truth_critic and not cfg.net.truth_critic:
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, truth_critic=True))
         if cfg.aux.red_probe_coef and not cfg.net.host_head:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, host_head=True))
         if cfg.ablate == "no_distill" or not cfg.uses_search:

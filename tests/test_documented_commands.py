@@ -118,7 +118,7 @@ def test_documented_command_parses(doc, module, argv, monkeypatch):
 _LINKED = ("checkpoints", "runs", "reference", "levers", "triage", "red_teams", "oracle_bound", "policy_search", "ceilings")
 _SLOW_MODULES = {"experiments.bench.agent", "experiments.studies.red_teams", "experiments.studies.search_advantage",
                  "experiments.studies.red_probe", "experiments.studies.model_consistency", "experiments.studies.oracle_bound",
-                 "experiments.studies.model_ranking"}
+                 "experiments.studies.model_ranking", "experiments.studies.red_belief"}
 
 
 def _opt(argv, flag, value):
@@ -215,6 +215,8 @@ def miniature(module, argv, run_dir):
         argv = _opt(_opt(_opt(_opt(argv, "--checkpoints", run_dir), "--episodes", 2), "--starts", 494), "--rollouts", 1)
     elif name == "model_consistency":
         argv = _opt(argv, "--rollouts", 1)
+    elif name == "red_belief":
+        argv = _opt(_opt(argv, "--episodes", 1), "--batch", 1)
     elif name == "red_probe":
         argv = _opt(_opt(_opt(argv, "--envs", 4), "--every", 200), "--steps", 5)
     elif name == "env":

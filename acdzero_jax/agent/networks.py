@@ -22,6 +22,10 @@ touching ``search.py`` or ``train.py``:
   one logit per host node of the target layout, read only by training's auxiliary red-presence
   loss (``AuxConfig.red_probe_coef``); search and deployment never call it. The default head
   ignores ``latent`` (a fork's may read it).
+* ``truth_value(params, latent, truth) -> f32[]`` (optional, ``None`` without): the asymmetric
+  critic's value from the latent and the true state of the agent's host nodes ``truth``
+  f32[N_TRUTH_FEATURES] (``training.privileged.truth_features``), read only by training
+  (``AuxConfig.truth_critic``); the actor, the search and deployment never call it.
 
 The actor ``pi_theta`` used by PPO and at deployment is ``predict(represent(obs))`` -- the root
 prior -- and the critic is its value: actor, critic and search share ``h`` (one representation
@@ -57,6 +61,7 @@ from acdzero_jax.envs.cc4.obs_flat import FLAT_SIZE
 Params = Any
 N_ACTIONS = G.N_GRAPH_ACTIONS
 N_TARGETS = G.N_HOST + G.N_PAIRS + 2  # key rows of the target layout: hosts, pairs, Monitor/Sleep
+N_TRUTH_FEATURES = G.N_HOST * 3  # the asymmetric critic's truth: per host node red, root red, degraded
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +82,10 @@ class NetworkConfig:
     # trained only by the auxiliary red-presence loss (``AuxConfig.red_probe_coef``, which turns
     # it on); target-layout representations ("gnn", "gcn") only
     host_head: bool = False
+    # a value head reading the latent beside the true state of the agent's hosts
+    # (``AgentNetworks.truth_value``), trained and read only by training (``AuxConfig.truth_critic``,
+    # which turns it on)
+    truth_critic: bool = False
     # the graph observation version the network reads (obs_graph.OBS_VERSIONS; configs saved
     # before this field existed read version 2, ``config.from_dict``)
     obs_version: int = G.OBS_VERSION
@@ -120,6 +129,7 @@ class AgentNetworks:
     # (``agent.map_agents``). False for a fork's network unless it declares so.
     compact_graphs: bool = False
     host_head: Callable[[Params, jax.Array, jax.Array], jax.Array] | None = None
+    truth_value: Callable[[Params, jax.Array, jax.Array], jax.Array] | None = None
     obs_version: int = G.OBS_VERSION  # the graph observation version ``represent`` reads (obs_graph)
 
 
@@ -442,6 +452,8 @@ class ACDZeroNet(nn.Module):
         self.prediction = Prediction(self.cfg)
         if self.cfg.host_head:
             self.host_logit = nn.Dense(1)
+        if self.cfg.truth_critic:
+            self.truth_critic = MLP((self.cfg.head_hidden, self.cfg.head_hidden, 1))
 
     def __call__(self, obs):  # used for init: touches every submodule
         root = self.representation(obs)
@@ -449,7 +461,12 @@ class ACDZeroNet(nn.Module):
         nxt, reward = self.dynamics_net(root.latent, root.keys, jnp.int32(0))
         if self.cfg.host_head:
             self.host_heads(root.keys, root.latent)
+        if self.cfg.truth_critic:
+            self.truth_value(root.latent, jnp.zeros(N_TRUTH_FEATURES))
         return logits, value, nxt, reward
+
+    def truth_value(self, latent, truth):
+        return self.truth_critic(jnp.concatenate([latent, truth]))[0]
 
     def host_heads(self, keys, latent):
         _check_key_rows(keys)
@@ -509,6 +526,8 @@ def make_networks(cfg: NetworkConfig) -> AgentNetworks:
         obs_version=cfg.obs_version,
         host_head=(lambda p, keys, latent: net.apply(p, keys, latent, method=ACDZeroNet.host_heads))
         if cfg.host_head else None,
+        truth_value=(lambda p, latent, truth: net.apply(p, latent, truth, method=ACDZeroNet.truth_value))
+        if cfg.truth_critic else None,
     )
 
 

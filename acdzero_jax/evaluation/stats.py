@@ -112,3 +112,21 @@ def welch_tost(mean_a, sd_a, n_a, mean_b, sd_b, n_b, margin: float, alpha: float
     p_diff = 2.0 * (1.0 - t_cdf(abs(diff) / se, df))
     return Comparison(mean_a, mean_b, diff, se, df, (diff - crit * se, diff + crit * se), margin, p_lower, p_upper,
                       bool(p_lower < alpha and p_upper < alpha), p_diff)
+
+
+def roc_auc(scores, labels) -> float:
+    """Area under the ROC curve of ``scores`` for the bool ``labels`` (Mann-Whitney U, ties counted
+    half); NaN without both classes."""
+    scores, labels = np.asarray(scores, np.float64), np.asarray(labels, bool)
+    pos, neg = scores[labels], scores[~labels]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    allv = np.concatenate([pos, neg])
+    order = np.argsort(allv, kind="mergesort")
+    ranks = np.empty(len(order))
+    ranks[order] = np.arange(1, len(order) + 1)
+    # average ranks over ties
+    _, inv, counts = np.unique(allv[order], return_inverse=True, return_counts=True)
+    sums = np.bincount(inv, weights=ranks[order])
+    ranks[order] = (sums / counts)[inv]
+    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))

@@ -23,7 +23,8 @@ DQN's trainer returns too (``training/dqn.py``; ``training.make_trainer`` picks 
 * ``L_value``: squared (Huber) errors of the critic at the root and, over a ``unroll_steps``-step
   latent unroll with the actions actually taken, of the value and reward heads (targets:
   lambda-returns and decision rewards).
-* Training-only terms (``AuxConfig``, off by default): the red-presence loss, the teacher's KL and
+* Training-only terms (``AuxConfig``, off by default): the red-presence loss, the teacher's KL (its
+  targets collected with the rollout; told the truth with ``aux.teacher_truth``, ``training.privileged``) and
   the red-presence shaping of the reward.
 
 Time-extended actions: an agent decides only when idle. Each decision is one transition of a
@@ -53,14 +54,15 @@ from flax import struct
 from acdzero_jax.agent.agents import ACDZeroAgents, capacity_count, decisions_first, map_agents, split_agents
 from acdzero_jax.agent.networks import AgentNetworks, make_networks
 from acdzero_jax.agent.search import masked_logits
-from acdzero_jax.config import ABLATIONS, ALGOS, TrainConfig  # noqa: F401 (ALGOS, ABLATIONS re-exported)
+from acdzero_jax.config import ABLATIONS, ALGOS, AuxConfig, TrainConfig  # noqa: F401 (ALGOS, ABLATIONS re-exported)
 from acdzero_jax.envs.cc4 import CC4Config, CC4Env
 from acdzero_jax.envs.cc4 import constants as C
 from acdzero_jax.envs.cc4 import obs_graph as G
 from acdzero_jax.envs.cc4.obs_flat import flat_observation
 from acdzero_jax.envs.cc4.policies import TEACHER_TARGETS
-from acdzero_jax.envs.cc4.state import BlueObservation
+from acdzero_jax.envs.cc4.state import BlueObservation, RedTruth, red_truth
 from acdzero_jax.envs.cc4.wrappers import VecCC4
+from acdzero_jax.training.privileged import truth_features, truth_teacher_target
 from acdzero_jax.training.trainer import Trainer, scan_updates
 
 
@@ -84,6 +86,8 @@ class Transition(NamedTuple):
     root_value: jax.Array  # f32[E, 5]: the search's root value (diagnostics)
     search_differs: jax.Array  # bool[E, 5]: the search chose another action than the actor's argmax
     host_red: jax.Array  # bool[E, H]: true state at the observation's step (training targets only)
+    teacher: jax.Array | None = None  # f32[E, 5, A]: the teacher's target (AuxConfig.teacher_coef; None without)
+    truth: jax.Array | None = None  # f32[E, 5, F]: the asymmetric critic's truth (AuxConfig.truth_critic; None without)
 
 
 class Batch(NamedTuple):
@@ -112,9 +116,12 @@ class Batch(NamedTuple):
     unroll_next: jax.Array  # int32[K, ...]: ``sample_id`` of chain decision k + 1 (none: >= T * E)
     distill_scale: jax.Array  # f32[]: warm-up ramp of the distillation weight
     teacher_scale: jax.Array  # f32[]: annealed weight of the teacher term (1 -> floor; AuxConfig.teacher_anneal)
+    teacher: jax.Array | None = None  # f32[..., A]: the teacher's target at the sample (None without a teacher)
+    truth: jax.Array | None = None  # f32[..., F]: the asymmetric critic's truth at the sample (None without one)
 
 
-PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target", "red_label", "sample_id")
+PER_AGENT_FIELDS = ("action", "decision", "valid", "logp", "pi", "advantage", "target", "red_label", "sample_id",
+                    "teacher", "truth")
 UNROLL_FIELDS = ("unroll_action", "unroll_reward", "unroll_value", "unroll_valid", "unroll_next")
 
 
@@ -126,7 +133,7 @@ def map_batch(b: Batch, obs=None, per_agent=None, unroll=None) -> Batch:
         rep["obs"] = jax.tree.map(obs, b.obs)
     for names, fn in ((PER_AGENT_FIELDS, per_agent), (UNROLL_FIELDS, unroll)):
         if fn is not None:
-            rep.update({f: fn(getattr(b, f)) for f in names})
+            rep.update({f: fn(getattr(b, f)) for f in names if getattr(b, f) is not None})
     return b._replace(**rep)
 
 
@@ -253,21 +260,28 @@ def rollout_step(s: Setup, carry: RolloutCarry, key) -> tuple[RolloutCarry, Tran
     tr = Transition(obs=obs, action=d.action, decision=d.decision, valid=d.valid, logp=d.behaviour_logp,
                     pi=d.search_policy, value=d.value, reward=reward, done=done, deferred=d.deferred,
                     root_value=d.root_value, search_differs=d.search_differs,
-                    host_red=ts.extras.host_red_user | ts.extras.host_red_root)
+                    host_red=ts.extras.host_red_user | ts.extras.host_red_root,
+                    teacher=teacher_targets(cfg.aux, obs, red_truth(ts.extras)) if cfg.aux.teacher_coef else None,
+                    truth=truth_features(ts.extras) if cfg.aux.truth_critic else None)
     carry = carry._replace(env_state=env_state, timestep=ts2, ep_score=jnp.where(done, 0.0, ep_score),
                            score_sum=score_sum, n_done=n_done)
     return carry, tr
 
 
-def critic(s: Setup, params, obs) -> jax.Array:
-    """The critic's values ``[E, 5]`` of observations ``[E]`` (the rollout's bootstrap)."""
+def critic(s: Setup, params, obs, truth=None) -> jax.Array:
+    """The critic's values ``[E, 5]`` of observations ``[E]`` (the rollout's bootstrap); with
+    ``truth`` f32[E, 5, F] (``AuxConfig.truth_critic``) the asymmetric critic's."""
     views, _, _ = s.agents.views(obs)
+    per_agent = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
 
-    def one(p, v):
+    def one(p, v, *tr):
         root = jax.vmap(s.nets.represent, in_axes=(None, 0))(p, v)
+        if tr:
+            return jax.vmap(s.nets.truth_value, in_axes=(None, 0, 0))(p, root.latent, tr[0])
         return jax.vmap(s.nets.predict, in_axes=(None, 0, 0))(p, root.latent, root.keys)[1]
 
-    return map_agents(s.nets, one, params, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), views)).T
+    args = () if truth is None else (per_agent(truth),)
+    return map_agents(s.nets, one, params, jax.tree.map(per_agent, views), *args).T
 
 
 def warmup_ramp(cfg: TrainConfig, update) -> jax.Array:
@@ -303,20 +317,29 @@ def collect(s: Setup, runner: RunnerState):
                          ep_score=runner.ep_score, score_sum=jnp.float32(0), n_done=jnp.int32(0),
                          act_search=ramp >= 1.0)
     carry, traj = jax.lax.scan(functools.partial(rollout_step, s), carry, jax.random.split(k_roll, T))
-    last_value = critic(s, carry.params, carry.timestep.observation)
+    actor_value = traj.value
+    if cfg.aux.truth_critic:  # the asymmetric critic's values at every step, and its bootstrap
+        flat = lambda x: x.reshape((T * E,) + x.shape[2:])  # noqa: E731
+        values = critic(s, carry.params, jax.tree.map(flat, traj.obs), flat(traj.truth)).reshape(T, E, C.N_BLUE)
+        traj = traj._replace(value=values)
+        last_value = critic(s, carry.params, carry.timestep.observation, truth_features(carry.timestep.extras))
+    else:
+        last_value = critic(s, carry.params, carry.timestep.observation)
     batch = make_batch(cfg, traj, last_value, ramp, teacher_scale(cfg, runner.update))
     w = traj.decision.astype(jnp.float32)
     tgt = jnp.moveaxis(batch.target, 0, 2)  # [T, E, 5]
     stats = {"episodes": carry.n_done, "score_sum": carry.score_sum, "decisions": traj.decision.sum(),
              "decision_frac": w.mean(), "deferred_frac": traj.deferred.mean(),
              "search_full_frac": search_full_frac(s, traj.decision),
-             "value_ev": explained_variance(traj.value, tgt, w),
+             "value_ev": explained_variance(actor_value, tgt, w),  # f's value (the actor's critic)
              # the search's diagnostics: its root value against the same lambda-returns, and how
              # often it overrules the actor's most likely action
              "root_value_ev": explained_variance(traj.root_value, tgt, w),
              "search_differs_frac": (traj.search_differs * w).sum() / jnp.maximum(w.sum(), 1),
              "mean_reward": traj.reward.mean(),  # per agent-step
-             "value_mean": (traj.value * w).sum() / jnp.maximum(w.sum(), 1)}
+             "value_mean": (actor_value * w).sum() / jnp.maximum(w.sum(), 1)}
+    if cfg.aux.truth_critic:
+        stats["truth_value_ev"] = explained_variance(traj.value, tgt, w)
     runner = runner.replace(env_state=carry.env_state, timestep=carry.timestep, key=key,
                             env_steps=runner.env_steps + T * E, ep_score=carry.ep_score)
     return runner, batch, stats
@@ -418,7 +441,9 @@ def make_batch(cfg: TrainConfig, traj: Transition, last_value, distill_scale, te
                  red_label=pa(red_labels(traj.host_red)), sample_id=pa(sid(t_now)),
                  unroll_action=pk(chain.action), unroll_reward=pk(chain.reward), unroll_value=pk(chain.value),
                  unroll_valid=pk(chain.valid), unroll_next=pk(sid(chain.next_t)),
-                 distill_scale=distill_scale, teacher_scale=teacher_scale)
+                 distill_scale=distill_scale, teacher_scale=teacher_scale,
+                 teacher=None if traj.teacher is None else pa(traj.teacher),
+                 truth=None if traj.truth is None else pa(traj.truth))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -473,16 +498,33 @@ _GRAPH_TO_FLAT = jnp.asarray(np.maximum(G.GRAPH_TO_FLAT, 0))
 _GRAPH_HAS_FLAT = jnp.asarray(G.GRAPH_TO_FLAT >= 0)
 
 
+def graph_targets(flat) -> jax.Array:
+    """f32[..., 5, 242]: distributions over each agent's flat actions ``[..., 5, A_flat]`` in the graph
+    action layout."""
+    idx = jnp.broadcast_to(_GRAPH_TO_FLAT, flat.shape[:-1] + _GRAPH_TO_FLAT.shape[-1:])
+    return jnp.where(_GRAPH_HAS_FLAT, jnp.take_along_axis(flat, idx, -1), 0.0)
+
+
 def teacher_target(obs, agent, teacher: str = "analyse_oldest_restore"):
     """f32[M, 242]: the target distribution of ``teacher`` (``policies.TEACHER_TARGETS``) for
     ``agent`` on observations ``[M]``, in the graph action layout (``AuxConfig.teacher``)."""
     target = TEACHER_TARGETS[teacher]
+    return jax.vmap(lambda o: graph_targets(target(o, o.action_mask))[agent])(obs)
 
-    def one(o):
-        flat = target(o, o.action_mask)[agent]  # [A_flat]
-        return jnp.where(_GRAPH_HAS_FLAT[agent], flat[_GRAPH_TO_FLAT[agent]], 0.0)
 
-    return jax.vmap(one)(obs)
+def teacher_targets(aux: AuxConfig, obs, truth: RedTruth) -> jax.Array:
+    """f32[E, 5, 242]: the teacher's targets on one step's observations ``[E]`` (collected with the
+    rollout): ``aux.teacher``'s, or, with ``aux.teacher_truth``, the teacher told ``truth`` [E]
+    (``training.privileged.truth_teacher_target``; the truth shapes the target only)."""
+    target = TEACHER_TARGETS[aux.teacher]
+
+    def one(o, tr):
+        flat = target(o, o.action_mask)
+        if aux.teacher_truth:
+            flat = truth_teacher_target(o, tr, o.action_mask, flat, aux.teacher_truth)
+        return graph_targets(flat)
+
+    return jax.vmap(one)(obs, truth)
 
 
 def agent_view(nets: AgentNetworks, obs, agent, compact: bool = False):
@@ -529,9 +571,14 @@ def loss(s: Setup, compact: bool, params, agent, mb: Batch):
     info = {"ppo": l_ppo, "kl_distill": l_kl, "value": l_v, "value_unroll": l_vk, "reward_unroll": l_r,
             "entropy": entropy, "clip_frac": (clipped * w).sum() / n, "approx_kl": ((mb.logp - logp) * w).sum() / n}
     if cfg.aux.teacher_coef:
-        l_teacher = distill_kl(teacher_target(mb.obs, agent, cfg.aux.teacher), logp_all, w)
+        l_teacher = distill_kl(mb.teacher, logp_all, w)
         total = total + mb.teacher_scale * cfg.aux.teacher_coef * l_teacher
         info["kl_teacher"] = l_teacher
+    if cfg.aux.truth_critic:  # the asymmetric critic: learns the targets, never shapes the latent
+        v_truth = jax.vmap(nets.truth_value, in_axes=(None, 0, 0))(params, jax.lax.stop_gradient(root.latent), mb.truth)
+        l_truth = (err(v_truth - mb.target) * w).sum() / n
+        total = total + cfg.value_coef * l_truth
+        info["truth_value"] = l_truth
     if cfg.aux.red_probe_coef:
         head = nets.host_head
         l_probe, acc = red_probe_loss(jax.vmap(head, in_axes=(None, 0, 0))(params, root.keys, root.latent),

@@ -11,6 +11,8 @@ Does the search help?
   * ``offline_model``: a model learned offline from existing defenders (the paper's extension).
 Can the observation tell where red is?
   * ``red_probe``: a per-host red-presence probe on the observation.
+  * ``red_belief``: does a defender know where red is? Its belief's AUC and calibration against the
+    truth, and every defender's recall of red's arrivals within k steps.
 Is the simulator the original?
   * ``fidelity``, ``cc4_calibrate``: our figures against the original CybORG's.
   * ``red_teams``: the defenders against every red team, on both engines.

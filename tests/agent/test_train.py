@@ -348,3 +348,69 @@ def test_teacher_coef_distils_the_analyse_restore_loop_and_anneals_to_zero():
         AuxConfig(teacher_coef=-1.0)
     with pytest.raises(ValueError, match="teacher_floor"):
         AuxConfig(teacher_floor=1.5)
+
+
+def test_teacher_truth_collects_the_ceiling_s_recovery_where_red_is_and_the_blue_teacher_elsewhere():
+    """``aux.teacher_truth``: the rollout's teacher targets are distributions over the valid graph
+    actions; where a deciding agent holds red on its hosts they are Restores / Removes only, elsewhere
+    they are the blue-view teacher's (``teacher_target``); the observations stay blue's view."""
+    from acdzero_jax.envs.cc4 import constants as C
+    from acdzero_jax.envs.cc4 import obs_graph as G
+    from acdzero_jax.training.ppo import teacher_target
+
+    aux = AuxConfig(teacher_coef=1.0, teacher="alert_triage", teacher_truth="perfect_detection")
+    train = make_train(dataclasses.replace(SMOKE, aux=aux, rollout_steps=24))
+    runner = jax.jit(train.init)(jax.random.key(4))
+    runner, batch, _ = jax.jit(train.collect)(jax.jit(train.collect)(runner)[0])
+    tgt, dec = np.asarray(batch.teacher), np.asarray(batch.decision)  # [5, T, E, 242], [5, T, E]
+    np.testing.assert_allclose(tgt.sum(-1), 1.0, rtol=1e-5)
+    assert not (tgt > 0)[~np.asarray(batch.valid)].any()
+    red = np.asarray(batch.red_label).any(-1) & dec  # a deciding agent with red on its hosts
+    recover = np.isin(G.GRAPH_ACTION_VERB, [C.B_RESTORE, C.B_REMOVE])
+    assert red.any(), "no red in the rollout: the test needs a longer one"
+    np.testing.assert_allclose(tgt[red][:, recover].sum(-1), 1.0, rtol=1e-5)
+    blue = np.stack([np.asarray(jax.vmap(lambda o, g=g: teacher_target(o, g, "alert_triage"))(batch.obs))
+                     for g in range(C.N_BLUE)])
+    np.testing.assert_allclose(tgt[~red & dec], blue[~red & dec], rtol=1e-6)
+    assert isinstance(batch.obs, type(runner.timestep.observation)), "the actor's input is blue's view"
+    with pytest.raises(ValueError, match="teacher_truth"):
+        AuxConfig(teacher_truth="perfect_detection")
+    with pytest.raises(ValueError, match="teacher_truth"):
+        AuxConfig(teacher_coef=1.0, teacher_truth="oracle")
+
+
+def test_truth_critic_feeds_the_targets_never_the_acting_nor_the_latent():
+    """``aux.truth_critic``: the asymmetric critic's values make the advantages and value targets (other
+    critic parameters, other targets) but not the rollout (the same actions, log-probabilities and
+    search policies); its loss trains its own head and leaves ``h``'s gradients as they are."""
+    import optax
+
+    from acdzero_jax.training import ppo
+
+    cfg = dataclasses.replace(SMOKE, aux=AuxConfig(truth_critic=True))
+    assert cfg.resolved().net.truth_critic and not SMOKE.resolved().net.truth_critic
+    s = ppo.make_setup(cfg)
+    runner = jax.jit(functools.partial(ppo.init_runner, s))(jax.random.key(5))
+    collect = jax.jit(functools.partial(ppo.collect, s))
+    _, batch, stats = collect(runner)
+    assert batch.truth.shape == (5, SMOKE.rollout_steps, SMOKE.n_envs, 144)
+    assert "truth_value_ev" in stats
+    head = "truth_critic"
+    other = jax.tree.map(lambda x: x + 0.5, runner.params["params"][head])
+    params2 = {"params": {**runner.params["params"], head: other}}
+    _, batch2, _ = collect(runner.replace(params=params2))
+    for f in ("action", "logp", "pi", "decision"):
+        np.testing.assert_array_equal(np.asarray(getattr(batch, f)), np.asarray(getattr(batch2, f)))
+    assert not np.allclose(np.asarray(batch.target), np.asarray(batch2.target))
+    # its loss: a gradient on its head only (h, g, R and f are those of the loss without it)
+    mb = ppo.map_batch(batch, obs=lambda x: x.reshape((-1,) + x.shape[2:]),
+                       per_agent=lambda x: x[0].reshape((-1,) + x.shape[3:]),
+                       unroll=lambda x: x[0].reshape(x.shape[1:2] + (-1,)))
+    one = jax.tree.map(lambda x: x[0], runner.params)
+    without = s._replace(cfg=dataclasses.replace(s.cfg, aux=AuxConfig()))
+    g_with = jax.grad(lambda p: ppo.loss(s, False, p, 0, mb)[0])(one)["params"]
+    g_without = jax.grad(lambda p: ppo.loss(without, False, p, 0, mb)[0])(one)["params"]
+    assert float(optax.tree.norm(g_with[head])) > 0
+    for name in g_with:
+        if name != head:
+            chex.assert_trees_all_close(g_with[name], g_without[name], rtol=1e-5, atol=1e-7)

@@ -22,6 +22,7 @@ from tests.cc4.helpers import random_play
 ROOT = Path(__file__).resolve().parents[2]
 CEILINGS_MODULE = "acdzero_jax.envs.cc4.ceilings"
 RUNNER_MODULE = "acdzero_jax.evaluation.ceiling_runner"
+PRIVILEGED_MODULE = "acdzero_jax.training.privileged"
 AGENT = 1  # operational zone A: one subnet
 
 
@@ -47,7 +48,8 @@ def _sources():
 def test_only_their_runner_imports_the_ceilings():
     importers = {p.relative_to(ROOT).as_posix() for p in _sources()
                  if any(m == CEILINGS_MODULE for m, _ in _imports(p))} - {"acdzero_jax/envs/cc4/ceilings.py"}
-    assert importers == {"acdzero_jax/evaluation/ceiling_runner.py"}
+    # their runner, and training's privileged signals (the teacher told the truth), never a defender
+    assert importers == {"acdzero_jax/evaluation/ceiling_runner.py", "acdzero_jax/training/privileged.py"}
     runner_users = {p.relative_to(ROOT).as_posix(): [top for m, top in _imports(p) if m == RUNNER_MODULE]
                     for p in _sources()}
     runner_users = {k: v for k, v in runner_users.items() if v}
@@ -58,14 +60,15 @@ def test_only_their_runner_imports_the_ceilings():
 def test_a_defender_s_path_never_loads_the_ceilings():
     code = (
         "import sys\n"
-        "from experiments import cc4_eval, cc4_train, build_submission\n"
+        "from experiments import cc4_eval, build_submission\n"
         "from acdzero_jax.agent import agents\n"
-        "from acdzero_jax.training import trainer, ppo\n"
         "from acdzero_jax.envs.cc4 import policies, submission_env, pettingzoo\n"
         "from acdzero_jax.loading import load_policy\n"
         "args = cc4_eval.parse_args(['--policy', 'alert_triage', '--episodes', '1'])\n"
         "load_policy(args)\n"
-        f"bad = [m for m in ('{CEILINGS_MODULE}', '{RUNNER_MODULE}') if m in sys.modules]\n"
+        "args = cc4_eval.parse_args(['--checkpoint', 'results/checkpoints/strong-seed0', '--episodes', '1'])\n"
+        "load_policy(args)\n"
+        f"bad = [m for m in ('{CEILINGS_MODULE}', '{RUNNER_MODULE}', '{PRIVILEGED_MODULE}') if m in sys.modules]\n"
         "assert not bad, bad\n"
         "args = cc4_eval.parse_args(['--ceiling', 'perfect_detection', '--episodes', '1'])\n"
         "load_policy(args)\n"
@@ -200,3 +203,37 @@ def test_the_policy_samples_its_target(visited):
     for k in range(5):
         a = np.asarray(pol(obs, truth, obs.action_mask, jax.random.key(k)))
         assert all(p[i, a[i]] > 0 for i in range(C.N_BLUE))
+
+
+def test_the_truth_teachers_are_the_ceilings():
+    from acdzero_jax.config import TRUTH_TEACHERS
+
+    assert sorted(TRUTH_TEACHERS) == sorted(CEILINGS)
+
+
+@settings(max_examples=20, deadline=None)
+@given(which=st.integers(0, 7), seed=st.integers(0, 2**31 - 1), density=st.floats(0.0, 0.5))
+def test_the_teacher_told_the_truth_recovers_where_red_is_and_defers_elsewhere(visited, which, seed, density):
+    """``training.privileged.truth_teacher_target``: an agent with red on one of its existing hosts
+    gets the ceiling's Restore / Remove; every other agent keeps the blue-view teacher's target."""
+    from acdzero_jax.envs.cc4.policies import TEACHER_TARGETS
+    from acdzero_jax.training.privileged import truth_teacher_target
+
+    obs, _ = visited[which]
+    rng = np.random.default_rng(seed)
+    any_ = rng.random(C.N_HOSTS) < density
+    truth = RedTruth(red_any=jnp.asarray(any_), red_root=jnp.asarray(any_ & (rng.random(C.N_HOSTS) < 0.5)))
+    blue = TEACHER_TARGETS["alert_triage"](obs, obs.action_mask)
+    told = np.asarray(truth_teacher_target(obs, truth, obs.action_mask, blue, "perfect_detection"))
+    ceiling = np.asarray(ceiling_target(obs, truth, obs.action_mask, CEILINGS["perfect_detection"]))
+    exists = np.asarray(obs.host_exists)
+    for a in range(C.N_BLUE):
+        red_here = any(any_[h] and exists[h] for h in A.agent_slots(a))
+        if red_here and not bool(obs.busy[a]):
+            np.testing.assert_array_equal(told[a], ceiling[a])
+            verbs = {A.action_label(a, i).split()[0] for i in np.nonzero(told[a])[0]}
+            assert verbs <= {"Restore", "Remove"}, verbs
+        else:
+            np.testing.assert_array_equal(told[a], np.asarray(blue[a]))
+    with pytest.raises(ValueError, match="unknown ceiling"):
+        truth_teacher_target(obs, truth, obs.action_mask, blue, "oracle")

@@ -75,11 +75,17 @@ def run_episodes_chunked(env: CC4Env, act, seed: int, n_episodes: int, batch: in
     parameters of the same shapes; pass the ``runner`` of :func:`episode_runner` to reuse it).
     Returns a list of per-chunk :class:`EpisodeResults` (numpy). Reproducible from ``seed``.
     """
-    import time
-
     if runner is None:
         runner = episode_runner(env, act, collect, with_params=params is not None, sees_truth=sees_truth)
     call = (lambda k, n: runner(params, k, n)) if params is not None else runner
+    return in_chunks(call, seed, n_episodes, batch, log)
+
+
+def in_chunks(call: Callable, seed: int, n_episodes: int, batch: int, log: Callable[[str], None] | None = print):
+    """``[jax.device_get(call(key, n)) ...]`` over chunks of at most ``batch`` of ``n_episodes``
+    episodes, one key per chunk split from ``seed`` (the chunking of :func:`run_episodes_chunked`)."""
+    import time
+
     chunks, done, t0 = [], 0, time.time()
     for k in jax.random.split(jax.random.key(seed), (n_episodes + batch - 1) // batch):
         n = min(batch, n_episodes - done)
