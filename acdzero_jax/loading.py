@@ -60,15 +60,28 @@ def load_act(run_dir: str | Path, search: bool = False, expect_algo: str | None 
 
 
 REFERENCE_FILE = "reference.json"  # a submission's policy/ folder naming a reference policy instead of a run
+DEPLOY_FILE = "deploy.json"  # a submission's policy/ folder: how the run's networks act ({"search": true}: the MCTS)
 
 
 def load_submission_act(policy_dir: str | Path):
     """``(act(obs, key), info)`` for a CC4 submission's ``policy/`` folder: a trained run's files
-    (``build_submission --checkpoint``), or ``reference.json`` naming a reference policy
-    (``build_submission --policy NAME``; blue's view only, like every reference policy)."""
+    (``build_submission --checkpoint``; its distilled actor, or the search over its networks when
+    ``deploy.json`` says ``{"search": true}``, ``build_submission --search``), or ``reference.json``
+    naming a reference policy (``build_submission --policy NAME``; blue's view only, like every
+    reference policy)."""
     ref = Path(policy_dir) / REFERENCE_FILE
     if not ref.exists():
-        return load_act(policy_dir)
+        deploy = Path(policy_dir) / DEPLOY_FILE
+        search = False
+        if deploy.exists():
+            try:
+                search = json.loads(deploy.read_text())["search"]
+            except (json.JSONDecodeError, KeyError, TypeError) as e:
+                raise ckpt.CheckpointError(f"{deploy}: expected {{\"search\": true|false}} ({e})") from e
+            if not isinstance(search, bool):
+                raise ckpt.CheckpointError(f"{deploy}: \"search\" must be true or false, not {search!r}")
+        act, info = load_act(policy_dir, search=search)
+        return act, {**info, "search": search}
     from acdzero_jax.envs.cc4.policies import get_policy
     from acdzero_jax.envs.cc4.rollout import policy_from_reference
 

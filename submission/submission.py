@@ -4,8 +4,9 @@
 
 Needs ``acdzero_jax`` importable in the CybORG environment (``pip install -e /path/to/acdzero-jax``).
 The policy is loaded by relative path from ``policy/`` next to this file (built with
-``python -m experiments.build_submission --checkpoint RUN_DIR``, or ``--policy NAME`` for a
-reference policy such as ``tuned_triage``). The wrapper turns CybORG's
+``python -m experiments.build_submission --checkpoint RUN_DIR`` -- its distilled actor, or with
+``--search`` the MCTS over its learned model -- or ``--policy NAME`` for a reference policy such
+as ``tuned_triage``). The wrapper turns CybORG's
 observations into the blue team's view (``acdzero_jax.envs.cyborg_bridge``); each agent acts on
 its own graph/flat observation, and the 8-bit messages follow the agents' summary protocol.
 """

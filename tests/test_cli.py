@@ -605,5 +605,25 @@ def test_build_submission_writes_a_reference_policy_or_a_run_and_loads_either(tm
     assert build_submission.main(["--checkpoint", os.path.join(ROOT, "results", "checkpoints", "strong-seed0"),
                                   "--out", str(out)]) == 0
     assert not (out / "policy" / "reference.json").exists() and (out / "policy" / "policy.msgpack").exists()
+    assert load_submission_act(out / "policy")[1]["search"] is False
     assert build_submission.main(["--policy", "no_such_policy", "--out", str(out)]) == 2
     assert "not a reference policy" in capsys.readouterr().err
+    assert build_submission.main(["--policy", "alert_triage", "--search", "--out", str(out)]) == 2
+    assert "--search needs --checkpoint" in capsys.readouterr().err
+
+
+def test_build_submission_search_deploys_the_mcts_and_a_bad_deploy_file_is_a_clear_error(tmp_path):
+    """``--search`` writes policy/deploy.json ``{"search": true}``, which ``load_submission_act`` turns
+    into the search over the run's networks; a deploy.json that does not say true or false is named."""
+    from acdzero_jax.checkpoint import CheckpointError
+    from acdzero_jax.loading import load_submission_act
+    from experiments import build_submission
+
+    out = tmp_path / "sub"
+    assert build_submission.main(["--checkpoint", os.path.join(ROOT, "results", "checkpoints", "strong-seed0"),
+                                  "--search", "--out", str(out)]) == 0
+    assert json.loads((out / "policy" / "deploy.json").read_text()) == {"search": True}
+    assert load_submission_act(out / "policy")[1]["search"] is True
+    (out / "policy" / "deploy.json").write_text('{"search": "yes"}')
+    with pytest.raises(CheckpointError, match="deploy.json.*true or false"):
+        load_submission_act(out / "policy")
