@@ -115,6 +115,15 @@ class AuxConfig:
     # policy scores a host action with the same keys, so the representation is pushed to carry what
     # the alerts say about compromise. The head is never used to act.
     red_probe_coef: float = 0.0
+    # ... and on the dynamics' unrolled latents (issue 59's third lever): after each of the K
+    # unroll steps the host head (then reading the latent too: ``NetworkConfig.host_head_latent``,
+    # turned on by this) is trained on the true red labels of the chain's next decision (found in
+    # the minibatch by ``Batch.sample_id``), so ``g`` must predict where red is after the actions
+    # taken and the search's latents carry it. Weighted as the root term, averaged over the K steps.
+    # Needs ``red_probe_coef`` > 0, algo "acdzero" and ``unroll_steps`` >= 1. (Measured on
+    # 2026-12-19 without a teacher and removed on 2026-12-20; back for issue 59 beside the
+    # asymmetric critic.)
+    red_probe_unroll: bool = False
     # Teacher distillation (the paper's proposed next step, "pre-trained policies ... as priors"):
     # ``teacher_coef`` x KL(teacher || pi_theta) at the actor's decision points, on the states the
     # actor visits (DAgger-style), where the teacher is ``teacher``'s target distribution
@@ -232,6 +241,11 @@ class TrainConfig:
         if self.aux.red_probe_coef and self.algo not in ("acdzero", "gcn_ppo"):
             raise ValueError(f"aux.red_probe_coef needs a graph learner with per-host keys (acdzero, gcn_ppo), "
                              f"got algo {self.algo!r}")
+        if self.aux.red_probe_unroll and (not self.aux.red_probe_coef or self.algo != "acdzero"
+                                          or self.unroll_steps < 1):
+            raise ValueError("aux.red_probe_unroll trains the latent unroll with the red-presence loss: it needs "
+                             f"aux.red_probe_coef > 0, algo 'acdzero' and unroll_steps >= 1 (got "
+                             f"{self.aux.red_probe_coef}, {self.algo!r}, {self.unroll_steps})")
         if self.aux.truth_critic and self.algo == "dqn_flat":
             raise ValueError("aux.truth_critic is an actor-critic's value: it needs an actor-critic algo, not dqn_flat")
         if self.aux.teacher_coef and self.algo == "dqn_flat":
@@ -259,6 +273,8 @@ class TrainConfig:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, truth_critic=True))
         if cfg.aux.red_probe_coef and not cfg.net.host_head:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, host_head=True))
+        if cfg.aux.red_probe_unroll and not cfg.net.host_head_latent:
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, host_head_latent=True))
         if cfg.ablate == "no_distill" or not cfg.uses_search:
             cfg = dataclasses.replace(cfg, distill_coef=0.0)
         if cfg.ablate == "no_dirichlet":
@@ -344,13 +360,13 @@ LEGACY_KEYS = {
     **{k: f"ppo.{k}" for k in ("n_epochs", "n_minibatches", "gae_lambda", "clip_eps", "ent_coef", "value_loss")},
     "search_capacity": "capacity.search", "search_overflow": "capacity.search_overflow",
     "update_capacity": "capacity.update", "update_overflow": "capacity.update_overflow",
-    **{k: f"aux.{k}" for k in ("red_shaping", "red_probe_coef", "teacher_coef", "teacher_anneal", "team_credit")},
+    **{k: f"aux.{k}" for k in ("red_shaping", "red_probe_coef", "red_probe_unroll", "teacher_coef", "teacher_anneal",
+                               "team_credit")},
 }
 # options measured, rejected and removed on 2026-12-20 (results in RESULTS.md / results/JOURNAL.md),
 # with the value at which they changed nothing; saved configs that set another value still load
 # (``from_dict``: the option changed training only) but cannot be trained on (``removed_options``)
-REMOVED = {"act_with": "search", "value_target": "critic", "consistency_coef": 0.0,
-           "red_probe_unroll": False, "net.host_head_latent": False}
+REMOVED = {"act_with": "search", "value_target": "critic", "consistency_coef": 0.0}
 
 
 def with_search_policy(cfg: TrainConfig, policy: str) -> TrainConfig:
@@ -451,10 +467,6 @@ def _grouped(d: dict) -> tuple[dict, dict]:
             if value != REMOVED[old]:
                 removed[old] = value
     net = d.setdefault("net", {})
-    if "host_head_latent" in net:
-        value = net.pop("host_head_latent")
-        if value != REMOVED["net.host_head_latent"]:
-            removed["net.host_head_latent"] = value
     d["net"] = {"obs_version": 2, **net}  # saved before the field existed: version 2
     return d, removed
 
@@ -468,10 +480,7 @@ def from_dict(d: dict) -> TrainConfig:
     """A :class:`TrainConfig` from ``to_dict``'s output, or from a config saved by an earlier
     version (flat names, removed options). A removed option changed only how the run trained, so its
     policy loads; ``removed_options`` tells whether it can be trained on."""
-    d, removed = _grouped(d)
-    if removed.get("net.host_head_latent"):
-        raise ValueError("config uses the removed network option net.host_head_latent (the red-presence loss on "
-                         "the unroll, rejected on 2026-12-20): its parameters have no network here")
+    d, _ = _grouped(d)
     unknown = set(d) - {f.name for f in dataclasses.fields(TrainConfig)}
     if unknown:
         raise ValueError(f"config has unknown keys {sorted(unknown)}")

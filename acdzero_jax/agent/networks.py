@@ -21,7 +21,8 @@ touching ``search.py`` or ``train.py``:
 * ``host_head(params, keys, latent) -> f32[48]`` (optional, ``None`` if the networks have none):
   one logit per host node of the target layout, read only by training's auxiliary red-presence
   loss (``AuxConfig.red_probe_coef``); search and deployment never call it. The default head
-  ignores ``latent`` (a fork's may read it).
+  reads the host keys only, and also ``latent`` with ``NetworkConfig.host_head_latent`` (which
+  ``AuxConfig.red_probe_unroll`` turns on, so the dynamics' unrolled latents can say where red is).
 * ``truth_value(params, latent, truth) -> f32[]`` (optional, ``None`` without): the asymmetric
   critic's value from the latent and the true state of the agent's host nodes ``truth``
   f32[N_TRUTH_FEATURES] (``training.privileged.truth_features``), read only by training
@@ -82,6 +83,9 @@ class NetworkConfig:
     # trained only by the auxiliary red-presence loss (``AuxConfig.red_probe_coef``, which turns
     # it on); target-layout representations ("gnn", "gcn") only
     host_head: bool = False
+    # the host head also reads the latent (a per-host query term ``keys @ W latent``), so a latent
+    # unrolled by the dynamics moves its logits (``AuxConfig.red_probe_unroll``, which turns it on)
+    host_head_latent: bool = False
     # a value head reading the latent beside the true state of the agent's hosts
     # (``AgentNetworks.truth_value``), trained and read only by training (``AuxConfig.truth_critic``,
     # which turns it on)
@@ -92,6 +96,8 @@ class NetworkConfig:
 
     def __post_init__(self):
         G.check_version(self.obs_version)
+        if self.host_head_latent and not self.host_head:
+            raise ValueError("NetworkConfig.host_head_latent needs host_head")
         if self.host_head and self.representation == "mlp":
             raise ValueError("NetworkConfig.host_head needs one key per host (representation 'gnn' or 'gcn'); "
                              "the flat MLP has one key per action")
@@ -452,6 +458,8 @@ class ACDZeroNet(nn.Module):
         self.prediction = Prediction(self.cfg)
         if self.cfg.host_head:
             self.host_logit = nn.Dense(1)
+        if self.cfg.host_head_latent:
+            self.host_query = nn.Dense(self.cfg.key)
         if self.cfg.truth_critic:
             self.truth_critic = MLP((self.cfg.head_hidden, self.cfg.head_hidden, 1))
 
@@ -472,8 +480,11 @@ class ACDZeroNet(nn.Module):
         _check_key_rows(keys)
         if keys.shape[0] != N_TARGETS:
             raise ValueError("the host head reads target-layout keys (one per host node)")
-        del latent  # the default head reads the host keys only
-        return self.host_logit(keys[:G.N_HOST])[:, 0]
+        hosts = keys[:G.N_HOST]
+        logits = self.host_logit(hosts)[:, 0]
+        if self.cfg.host_head_latent:
+            logits = logits + hosts @ self.host_query(latent) / jnp.sqrt(hosts.shape[-1])
+        return logits
 
     def represent(self, obs):
         return self.representation(obs)

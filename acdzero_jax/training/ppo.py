@@ -37,7 +37,8 @@ in scaled units (``reward_scale`` x the team reward).
 Options measured and rejected (their results stay in RESULTS.md and results/JOURNAL.md) were
 removed on 2026-12-20: per-zone credit (``team_credit``; back as ``AuxConfig.team_credit`` for a lever near the teacher), acting with the actor only
 (``act_with``), search-bootstrapped value targets (``value_target``), the latent consistency loss
-(``consistency_coef``) and the red-presence loss on the unroll (``red_probe_unroll``).
+(``consistency_coef``) and the red-presence loss on the unroll (``red_probe_unroll``; back as
+``AuxConfig.red_probe_unroll`` for issue 59).
 ``config.from_dict`` still reads the configs of runs that used them, for evaluation.
 """
 from __future__ import annotations
@@ -484,6 +485,20 @@ def red_labels(host_red):
     return host_red[..., _AGENT_SLOTS] & _SLOT_VALID
 
 
+def lookup_samples(sample_id, next_id, x):
+    """The rows of ``x`` at each sample's chain decision k + 1, found in the minibatch by id.
+
+    ``sample_id`` int32[M] (unique), ``next_id`` int32[M] (the id wanted by each sample), ``x``
+    [M, ...] (float or bool). Returns ``(found bool[M], rows [M, ...])``: float rows under
+    ``stop_gradient`` (targets), zeros / False where not found.
+    """
+    match = next_id[:, None] == sample_id[None, :]  # [M, M]: at most one True per row
+    flat = x.reshape(x.shape[0], -1)
+    rows = (match.astype(jnp.float32) @ flat.astype(jnp.float32)).reshape(x.shape)
+    rows = rows > 0.5 if x.dtype == jnp.bool_ else jax.lax.stop_gradient(rows.astype(x.dtype))
+    return match.any(1), rows
+
+
 def red_probe_loss(logits, label, exists, w):
     """Binary cross-entropy of per-host logits ``[M, 48]`` against ``label``, averaged over the existing
     host nodes of the decision points (``w`` [M]); also returns the accuracy of ``logit > 0``."""
@@ -557,13 +572,22 @@ def loss(s: Setup, compact: bool, params, agent, mb: Batch):
     l_v = (err(value - mb.target) * w).sum() / n
     # the latent unroll with the actions taken: reward of chain decision k, value of decision k + 1
     latent = root.latent
-    l_r = l_vk = 0.0
+    l_r = l_vk = l_pu = 0.0
+    n_pu = n_pu_all = 0.0  # chain decisions k + 1 found in the minibatch / wanted
+    head = jax.vmap(nets.host_head, in_axes=(None, 0, 0)) if cfg.aux.red_probe_coef else None
     for k in range(K):
         latent, r_pred = jax.vmap(nets.dynamics, in_axes=(None, 0, 0, 0))(params, latent, root.keys, mb.unroll_action[k])
         _, v_pred = jax.vmap(nets.predict, in_axes=(None, 0, 0))(params, latent, root.keys)
         wk_r = w if k == 0 else (w * mb.unroll_valid[k - 1])  # the chain reached decision k
         l_r = l_r + (err(r_pred - mb.unroll_reward[k]) * wk_r).sum() / n
         l_vk = l_vk + (err(v_pred - mb.unroll_value[k]) * w * mb.unroll_valid[k]).sum() / n
+        if cfg.aux.red_probe_unroll:  # the true red hosts at chain decision k + 1, from the unrolled latent
+            found, label = lookup_samples(mb.sample_id, mb.unroll_next[k], mb.red_label)
+            _, exists = lookup_samples(mb.sample_id, mb.unroll_next[k], host_nodes(mb.obs, agent))
+            wk_u = w * mb.unroll_valid[k]
+            l_k, _ = red_probe_loss(head(params, root.keys, latent), label, exists, wk_u * found)
+            l_pu = l_pu + l_k / K
+            n_pu, n_pu_all = n_pu + (wk_u * found).sum(), n_pu_all + wk_u.sum()
     l_value = (l_v + l_vk + l_r) / (1 + K)
     total = l_ppo + mb.distill_scale * cfg.distill_coef * l_kl + cfg.value_coef * l_value - cfg.ppo.ent_coef * entropy
     ratio = jnp.exp(logp - mb.logp)
@@ -580,11 +604,11 @@ def loss(s: Setup, compact: bool, params, agent, mb: Batch):
         total = total + cfg.value_coef * l_truth
         info["truth_value"] = l_truth
     if cfg.aux.red_probe_coef:
-        head = nets.host_head
-        l_probe, acc = red_probe_loss(jax.vmap(head, in_axes=(None, 0, 0))(params, root.keys, root.latent),
-                                      mb.red_label, host_nodes(mb.obs, agent), w)
-        total = total + cfg.aux.red_probe_coef * l_probe
+        l_probe, acc = red_probe_loss(head(params, root.keys, root.latent), mb.red_label, host_nodes(mb.obs, agent), w)
+        total = total + cfg.aux.red_probe_coef * (l_probe + l_pu)
         info.update(red_probe=l_probe, red_probe_acc=acc)
+        if cfg.aux.red_probe_unroll:
+            info.update(red_probe_unroll=l_pu, red_probe_unroll_coverage=n_pu / jnp.maximum(n_pu_all, 1.0))
     info["loss"] = total
     return total, info
 

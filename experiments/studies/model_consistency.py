@@ -50,23 +50,6 @@ def parse_args(argv=None):
     return a
 
 
-def lookup_samples(sample_id, next_id, x):
-    """The rows of ``x`` at each sample's chain decision k + 1, found in the minibatch by id.
-
-    ``sample_id`` int32[M] (unique), ``next_id`` int32[M] (the id wanted by each sample), ``x``
-    [M, ...] (float or bool). Returns ``(found bool[M], rows [M, ...])``: float rows under
-    ``stop_gradient``, zeros / False where not found.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    match = next_id[:, None] == sample_id[None, :]  # [M, M]: at most one True per row
-    flat = x.reshape(x.shape[0], -1)
-    rows = (match.astype(jnp.float32) @ flat.astype(jnp.float32)).reshape(x.shape)
-    rows = rows > 0.5 if x.dtype == jnp.bool_ else jax.lax.stop_gradient(rows.astype(x.dtype))
-    return match.any(1), rows
-
-
 def cosine_distance(x, y, eps: float = 1e-6):
     """``1 - cos(x, y)`` over the last axis (0 for parallel vectors, 2 for opposite ones)."""
     import jax.numpy as jnp
@@ -82,7 +65,7 @@ def model_diagnostics(nets, cfg, params, agent, mb, key):
     import jax.numpy as jnp
 
     from acdzero_jax.envs.cc4 import obs_graph as G
-    from acdzero_jax.training.ppo import host_nodes, red_probe_loss
+    from acdzero_jax.training.ppo import host_nodes, lookup_samples, red_probe_loss
 
     views = jax.vmap(lambda o: G.agent_graph(o, agent, nets.obs_version))(mb.obs)
     root = jax.vmap(nets.represent, in_axes=(None, 0))(params, views)

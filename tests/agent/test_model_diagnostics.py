@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.studies.model_consistency import cosine_distance, lookup_samples
+from acdzero_jax.training.ppo import lookup_samples
+from experiments.studies.model_consistency import cosine_distance
 
 
 class TestDiagnosticPieces(chex.TestCase):

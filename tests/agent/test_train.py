@@ -379,6 +379,45 @@ def test_teacher_truth_collects_the_ceiling_s_recovery_where_red_is_and_the_blue
         AuxConfig(teacher_coef=1.0, teacher_truth="oracle")
 
 
+def test_red_probe_unroll_trains_the_dynamics_on_where_red_is_next():
+    """``aux.red_probe_unroll``: the host head reads the latent (``net.host_head_latent``), and the
+    red-presence loss on the unrolled latents (the true red hosts at each chain decision k + 1, found
+    in the minibatch) adds a gradient on ``g``; it needs the root term, ACDZero and an unroll."""
+    import optax
+
+    from acdzero_jax.agent.networks import N_TARGETS
+    from acdzero_jax.config import from_dict, to_dict
+    from acdzero_jax.training import ppo
+
+    with pytest.raises(ValueError, match="red_probe_unroll"):
+        dataclasses.replace(SMOKE, aux=AuxConfig(red_probe_unroll=True))
+    with pytest.raises(ValueError, match="red_probe_unroll"):
+        dataclasses.replace(SMOKE, aux=AuxConfig(red_probe_coef=1.0, red_probe_unroll=True), unroll_steps=0)
+    base = dataclasses.replace(SMOKE, aux=AuxConfig(red_probe_coef=1.0))
+    cfg = dataclasses.replace(SMOKE, aux=AuxConfig(red_probe_coef=1.0, red_probe_unroll=True))
+    assert cfg.resolved().net.host_head_latent and not base.resolved().net.host_head_latent
+    assert from_dict(to_dict(cfg)).aux.red_probe_unroll  # saved and read back (also the flat name of 2026-12-19)
+    assert from_dict({**to_dict(base), "red_probe_unroll": True}).aux.red_probe_unroll
+    s = ppo.make_setup(cfg)
+    runner = jax.jit(functools.partial(ppo.init_runner, s))(jax.random.key(5))
+    _, batch, _ = jax.jit(functools.partial(ppo.collect, s))(runner)
+    mb = ppo.map_batch(batch, obs=lambda x: x.reshape((-1,) + x.shape[2:]),
+                       per_agent=lambda x: x[0].reshape((-1,) + x.shape[3:]),
+                       unroll=lambda x: x[0].reshape(x.shape[1:2] + (-1,)))
+    one = jax.tree.map(lambda x: x[0], runner.params)
+    # the head now reads the latent
+    keys = jnp.ones((N_TARGETS, s.cfg.net.key))
+    lat = jnp.zeros(s.cfg.net.latent)
+    assert not np.allclose(np.asarray(s.nets.host_head(one, keys, lat)), np.asarray(s.nets.host_head(one, keys, lat + 1)))
+    _, info = ppo.loss(s, False, one, 0, mb)
+    assert float(info["red_probe_unroll"]) > 0 and 0 < float(info["red_probe_unroll_coverage"]) <= 1
+    root_only = s._replace(cfg=dataclasses.replace(s.cfg, aux=AuxConfig(red_probe_coef=1.0)))
+    g_with = jax.grad(lambda p: ppo.loss(s, False, p, 0, mb)[0])(one)["params"]
+    g_without = jax.grad(lambda p: ppo.loss(root_only, False, p, 0, mb)[0])(one)["params"]
+    diff = jax.tree.map(lambda a, b: a - b, g_with["dynamics_net"], g_without["dynamics_net"])
+    assert float(optax.tree.norm(diff)) > 0
+
+
 def test_truth_critic_feeds_the_targets_never_the_acting_nor_the_latent():
     """``aux.truth_critic``: the asymmetric critic's values make the advantages and value targets (other
     critic parameters, other targets) but not the rollout (the same actions, log-probabilities and
