@@ -11,7 +11,7 @@ OUT    ?= runs/$(PRESET)-seed$(SEED)
 # compile-bound and XLA compiles a program on one core, so two workers keep both cores busy.
 TEST_WORKERS ?= 2
 
-# `make train`: the recipe (preset `strong`, 3M env-steps, ~1.5 h with two runs sharing 2 cores; its best snapshots within ~30 min);
+# `make train`: the recipe (preset `strong`, 3M env-steps, ~1.5 h on a core; its best snapshots within ~30-60 min);
 # `make demo`: the 5-minute look (preset `demo`).
 .PHONY: venv train demo test test-slow test-parallel bench bench-full bench-guard calibrate clean-venv
 

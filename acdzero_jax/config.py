@@ -338,20 +338,30 @@ TRAIN_PRESETS["cpu-long-probe"] = dataclasses.replace(TRAIN_PRESETS["cpu-long"],
 # the score collapses (RESULTS.md, levers a-c).
 TRAIN_PRESETS["cpu-long-teacher"] = dataclasses.replace(
     TRAIN_PRESETS["cpu-long-probe"], aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0, teacher_coef=1.0))
-# "strong": the recipe (`make train`; RESULTS.md, lever e): `cpu-long-teacher` with the teacher that
-# reads the alerts (``aux.teacher`` "analyse_alerted_restore": it Analyses first the hosts with an
-# alert its last Analyse has not seen) and a floor of 0.25 under the teacher's weight, so that PPO
-# stays anchored to it. Steady at the loop's level for the whole run; its policy is the snapshot
-# chosen on a validation seed (``cc4_train --validate``, ``experiments.tables.time_to_score``), its best
-# seed at `results/checkpoints/strong-seed0`.
-TRAIN_PRESETS["strong"] = dataclasses.replace(
+# "alerted-teacher": lever e, the recipe `strong` from 2026-12-21 to 2026-12-25 (RESULTS.md; the
+# paper's tables at the recipe's budget were trained with it, `experiments.tables.run_suite`):
+# `cpu-long-teacher` with the teacher that reads the alerts (``aux.teacher``
+# "analyse_alerted_restore": it Analyses first the hosts with an alert its last Analyse has not
+# seen) and a floor of 0.25 under the teacher's weight, so that PPO stays anchored to it. Steady at
+# the loop's level for the whole run (-147.1 over 3 seeds on 12345, graph observation version 3).
+TRAIN_PRESETS["alerted-teacher"] = dataclasses.replace(
     TRAIN_PRESETS["cpu-long-probe"], aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0, teacher_coef=1.0,
                                                    teacher="analyse_alerted_restore", teacher_floor=0.25))
-# presets whose name now means another configuration: name -> (its name today, the date the name
-# moved). A run folder records the preset as typed ("preset" in config.json) beside every field of
-# the configuration it trained ("train"), so it resumes and evaluates as it was; its command,
-# retyped today, needs the new name.
-PRESET_RENAMES = {"strong": ("cpu-long-teacher", "2026-12-21")}
+# "strong": the recipe (`make train`; RESULTS.md, issue 59's lever j): `alerted-teacher` with the
+# policy search's rule set as its teacher (``aux.teacher`` "tuned_triage"), zone credit 0.5 and the
+# asymmetric critic (``aux.truth_critic``: PPO's advantages and every value target, the search's
+# `f` included, from a value head that reads the true state beside the latent; training only).
+# Its policy is the snapshot chosen on a validation seed (``cc4_train --validate``,
+# ``experiments.tables.time_to_score``), its best seed at `results/checkpoints/strong-seed0`.
+TRAIN_PRESETS["strong"] = dataclasses.replace(
+    TRAIN_PRESETS["alerted-teacher"], aux=AuxConfig(red_shaping=1.0, red_probe_coef=1.0, teacher_coef=1.0,
+                                                    teacher="tuned_triage", teacher_floor=0.25, team_credit=0.5,
+                                                    truth_critic=True))
+# presets whose name has meant other configurations: name -> ((the name of what it meant, the date
+# the name moved on), ...), oldest first. A run folder records the preset as typed ("preset" in
+# config.json) beside every field of the configuration it trained ("train"), so it resumes and
+# evaluates as it was; its command, retyped today, needs the name of what it ran.
+PRESET_RENAMES = {"strong": (("cpu-long-teacher", "2026-12-21"), ("alerted-teacher", "2026-12-25"))}
 
 GROUPS = ("net", "search", "ppo", "capacity", "aux", "dqn")
 # the flat names of the fields before they were grouped (configs saved before 2026-12-20, and

@@ -104,14 +104,21 @@ class ACDZeroWrapper(EnterpriseMAE):
 
 
 def _technique() -> str:
-    """What this folder's policy is: a reference policy named in policy/reference.json, or the trained actor."""
+    """What this folder's policy is: a reference policy named in policy/reference.json, or the trained
+    networks acting with the search (policy/deploy.json) or with the distilled actor alone."""
     import json
 
     ref = os.path.join(POLICY_DIR, "reference.json")
     if os.path.exists(ref):
         with open(ref) as f:
             return f"Reference policy {json.load(f)['policy']!r} of acdzero-jax: a rule set on blue's view (JAX)"
-    return "ACDZero: graph-network actor, PPO + latent-MCTS distillation from an Analyse-Restore teacher (JAX)"
+    deploy = os.path.join(POLICY_DIR, "deploy.json")
+    search = False
+    if os.path.exists(deploy):
+        with open(deploy) as f:
+            search = json.load(f).get("search") is True
+    how = "MuZero-style latent MCTS over the learned model" if search else "the distilled graph-network actor"
+    return f"ACDZero: {how}; PPO + search distillation + a rule-set teacher (JAX)"
 
 
 class Submission:

@@ -122,8 +122,9 @@ def test_an_algo_switch_is_checked_with_the_overrides_it_needs(tmp_path, capsys)
 
     flat = cfg("--algo", "ppo_flat", "--set", "aux.red_probe_coef=0")
     assert (flat.algo, flat.aux.red_probe_coef, flat.aux.teacher_coef) == ("ppo_flat", 0.0, 1.0)
-    dqn = cfg("--set", "aux.teacher_coef=0", "--algo", "dqn_flat", "--set", "aux.red_probe_coef=0")
-    assert (dqn.algo, dqn.aux.teacher_coef) == ("dqn_flat", 0.0)
+    dqn = cfg("--set", "aux.teacher_coef=0", "--algo", "dqn_flat", "--set", "aux.red_probe_coef=0",
+              "--set", "aux.truth_critic=false")
+    assert (dqn.algo, dqn.aux.teacher_coef, dqn.aux.truth_critic) == ("dqn_flat", 0.0, False)
     assert _train(tmp_path / "x", "--preset", "strong", "--algo", "ppo_flat") == 2
     assert "aux.red_probe_coef needs a graph learner" in capsys.readouterr().err
 

@@ -53,13 +53,15 @@ def test_a_lever_command_is_retyped_under_a_moved_preset_name():
     trains it today; a command that still trains its run is shown as typed."""
     from acdzero_jax.config import PRESET_RENAMES, TRAIN_PRESETS, to_dict
 
-    old, (new, _) = next(iter(PRESET_RENAMES.items()))
-    saved = to_dict(TRAIN_PRESETS[new].resolved())
-    assert paper_tables.retyped(f"--preset {old} --seed 0", saved) == f"--preset {new} --seed 0"
+    old, moves = next(iter(PRESET_RENAMES.items()))
+    assert len(moves) >= 2  # "strong" has meant two earlier recipes: each run finds the name of its own
+    for new, _ in moves:
+        saved = to_dict(TRAIN_PRESETS[new].resolved())
+        assert paper_tables.retyped(f"--preset {old} --seed 0", saved) == f"--preset {new} --seed 0"
+        ablated = to_dict(paper_tables.dataclasses.replace(TRAIN_PRESETS[new], ablate="no_mcts").resolved())
+        assert paper_tables.retyped(f"--preset {old} --ablate no_mcts", ablated) == f"--preset {new} --ablate no_mcts"
     today = to_dict(TRAIN_PRESETS[old].resolved())
     assert paper_tables.retyped(f"--preset {old} --seed 0", today) == f"--preset {old} --seed 0"
-    ablated = to_dict(paper_tables.dataclasses.replace(TRAIN_PRESETS[new], ablate="no_mcts").resolved())
-    assert paper_tables.retyped(f"--preset {old} --ablate no_mcts", ablated) == f"--preset {new} --ablate no_mcts"
     assert paper_tables.retyped("--preset cpu --seed 0", saved) == "--preset cpu --seed 0"  # not moved: as typed
 
 
@@ -177,7 +179,7 @@ def test_the_committed_runs_were_trained_by_the_suites_commands():
     """Each run folder of the recipe's tables was trained by its job's command; the recipe's seeds,
     trained before the plan under the preset's former name, by a command that gives the same
     configuration as the job's today."""
-    from acdzero_jax.config import from_dict, to_dict
+    from acdzero_jax.config import PRESET_RENAMES, from_dict, to_dict
     from experiments import cc4_train
     from experiments.tables import run_suite
 
@@ -196,10 +198,16 @@ def test_the_committed_runs_were_trained_by_the_suites_commands():
             today = to_dict(cc4_train.build_config(cc4_train.parse_args(list(job.train) + ["--out", "x"])).resolved())
             assert today == to_dict(from_dict(saved["train"])), name  # fields added since: their defaults
         else:  # the command that ran, but for the observation version pinned since (the version it read)
+            # and the preset's name, which has moved since (PRESET_RENAMES) to the one the job types
             assert saved["train"]["net"]["obs_version"] == int(run_suite.TABLE_OBS[1].split("=")[1]), name
             words = list(job.train)
             i = next(j for j in range(len(words)) if tuple(words[j:j + 2]) == run_suite.TABLE_OBS)
-            assert args_of(saved["command"]) == words[:i] + words[i + 2:], name
+            ran = args_of(saved["command"])
+            k = ran.index("--preset") + 1
+            if ran[k] != words[words.index("--preset") + 1]:
+                assert run_suite.TABLE_PRESET in [new for new, _ in PRESET_RENAMES[ran[k]]], name
+                ran[k] = run_suite.TABLE_PRESET
+            assert ran == words[:i] + words[i + 2:], name
         checked += 1
     assert checked >= 4  # ppo_flat-s0 and the recipe's three seeds at least
 

@@ -443,8 +443,10 @@ def retyped(cmd: str, saved_train: dict) -> str:
     try:
         if makes_the_run(words[i]):  # typed today, it still trains this run
             return cmd
-        new = PRESET_RENAMES[words[i]][0]
-        return " ".join(words[:i] + [new] + words[i + 1:]) if makes_the_run(new) else cmd
+        for new, _ in reversed(PRESET_RENAMES[words[i]]):  # the name it had last first
+            if makes_the_run(new):
+                return " ".join(words[:i] + [new] + words[i + 1:])
+        return cmd
     except (ValueError, KeyError, IndexError):
         return cmd
 
@@ -580,7 +582,7 @@ def main(argv=None):
     p.add_argument("--jaxmarl", default="results/jaxmarl", help="JaxMARL's baselines (ippo-sN/, mappo-sN/: eval.json)")
     p.add_argument("--keep", default="results/keep/cyborg_official_12345/summary.json",
                    help="KEEP's published weights on CybORG (experiments.cyborg_official's summary.json)")
-    p.add_argument("--keep-ours", default="results/checkpoints/strong-seed0/cyborg_12345.json",
+    p.add_argument("--keep-ours", default="results/levers/v3-teacher_alerted_floor25-s1-u000900/cyborg_12345.json",
                    help="our actor on CybORG (cc4_eval --env cyborg) for the claim against KEEP")
     p.add_argument("--out", default="results", help="the small-budget tables go here, the recipe's to OUT/tables")
     a = p.parse_args(argv)

@@ -107,17 +107,19 @@ _TABLE_JOBS = {
 # the tables' runs read graph observation version 3 (obs_graph; version 4 came after them): pinned, so
 # that the suite's commands still train the configurations its tables report
 TABLE_OBS = ("--set", "net.obs_version=3")
+# ... and the recipe of their day, lever e (called `strong` until 2026-12-25: ``config.PRESET_RENAMES``)
+TABLE_PRESET = "alerted-teacher"
 
 
 def _table_job(name, seed):
     every = "50" if "muzero" in name else "150"  # pUCT updates are ~3x slower: as many snapshots in the hour
-    return Job(("--preset", "strong", *_TABLE_JOBS[name], *TABLE_OBS, "--seed", str(seed), "--snapshot-every", every,
+    return Job(("--preset", TABLE_PRESET, *_TABLE_JOBS[name], *TABLE_OBS, "--seed", str(seed), "--snapshot-every", every,
                 "--validate", "20", "--max-minutes", str(WITHIN_MINUTES)))
 
 
 def _recipe_seed(s):
     """The recipe's seed ``s``, trained before the plan (lever e, results/levers): selected within the hour."""
-    return Job(("--preset", "strong", *TABLE_OBS, "--seed", str(s), "--snapshot-every", "150", "--validate", "20"),
+    return Job(("--preset", TABLE_PRESET, *TABLE_OBS, "--seed", str(s), "--snapshot-every", "150", "--validate", "20"),
                search=True, source=f"results/levers/teacher_alerted_floor25-s{s}")
 
 

@@ -3,7 +3,8 @@
     python -m experiments.tables.summary --out results/tables/summary.md
 
 Every figure is read from a committed result file (``cc4_eval`` reports on ours and on CybORG,
-CybORG's official loop's ``summary.json``, the recipe's Table I in ``results/tables/tables.json``,
+CybORG's official loop's ``summary.json``, the tables' Table I in ``results/tables/tables.json``, a
+recipe's per-seed reports (mean and standard error over the seeds),
 the anatomy's contractor-network parts); the paper's figures are the paper's (``paper_tables.PAPER``).
 ``tests/test_results_tables.py`` checks that the committed file is what this makes and that
 README.md shows its rows verbatim. A row whose file is missing is an error (``--out`` is not written).
@@ -19,8 +20,10 @@ from experiments.tables.paper_tables import PAPER
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# label, ours (cc4_eval report, or "table:GROUP" of the recipe's Table I), CybORG cc4_eval report (30 ep.),
-# CybORG official loop (summary.json, 100 ep.), the paper's group
+# label, ours (cc4_eval report; "table:GROUP" of the tables' Table I; "seeds:" a recipe's per-seed reports),
+# CybORG cc4_eval report (30 ep.), CybORG official loop (summary.json, 100 ep.), the paper's group
+_J = "results/levers/v4-teacher_tuned_zone50_tcritic-{}/{}"
+_J_SEEDS = ("s0-u003900", "s1-u003600", "s2-u001650")  # the recipe's 3 seeds, each snapshot chosen on 777
 ROWS = (
     ("ceiling: perfect detection (told the true red sessions; a bound, not a defender)",
      "results/ceilings/perfect_detection.json", "results/ceilings/cyborg_runs/perfect_detection_12345.json", None, None),
@@ -32,11 +35,19 @@ ROWS = (
      "results/triage/entry/cyborg_official_v0_3_12345/summary.json", None),
     ("`alert_triage` (that heuristic's rules, our code)",
      "results/reference/alert_triage.json", "results/triage/cyborg_runs/alert_triage_12345.json", None, None),
-    ("ACDZero actor, our submission (`strong-seed0`)",
-     "results/checkpoints/strong-seed0/eval.json", "results/checkpoints/strong-seed0/cyborg_12345.json",
+    ("ACDZero with its search, our submission (`strong-seed0`)",
+     "results/checkpoints/strong-seed0/eval_search.json", None,
+     "results/submission_eval/cyborg_official_12345_2026-12-25/summary.json", None),
+    ("ACDZero with its search, recipe `strong`, 3 seeds",
+     "seeds:" + ",".join(_J.format(s, "eval_search.json") for s in _J_SEEDS), None, None, None),
+    ("ACDZero actor alone, the same 3 seeds",
+     "seeds:" + ",".join(_J.format(s, "eval.json") for s in _J_SEEDS), None, None, None),
+    ("ACDZero actor, the previous recipe and submission (lever e, seed 1)",
+     "results/levers/v3-teacher_alerted_floor25-s1-u000900/eval.json",
+     "results/levers/v3-teacher_alerted_floor25-s1-u000900/cyborg_12345.json",
      "results/submission_eval/cyborg_official_12345/summary.json", None),
-    ("ACDZero, recipe `strong`, 3 seeds", "table:acdzero", None, None, "acdzero"),
-    ("GCN PPO, the same recipe, 3 seeds (paper: KEEP's GCN; its published weights on CybORG)", "table:gcn_ppo", None,
+    ("ACDZero, the tables' recipe (lever e), 3 seeds", "table:acdzero", None, None, "acdzero"),
+    ("GCN PPO, the tables' recipe, 3 seeds (paper: KEEP's GCN; its published weights on CybORG)", "table:gcn_ppo", None,
      "results/keep/cyborg_official_12345/summary.json", "gcn_ppo"),
     ("PPO flat, 3 seeds", "table:ppo_flat", None, None, "ppo_flat"),
 )
@@ -75,6 +86,15 @@ def _table_row(group: str) -> str:
     return f"{r['score']:.1f} +- {r['spread']:.1f} (seeds)"
 
 
+def _seeds(paths: str) -> str:
+    """Mean over seeds of each seed's mean, +- the standard error over the seeds."""
+    means = [_read(p)["score_mean"] for p in paths.split(",")]
+    n = len(means)
+    mean = sum(means) / n
+    se = (sum((m - mean) ** 2 for m in means) / (n - 1) / n) ** 0.5 if n > 1 else 0.0
+    return f"{mean:.1f} +- {se:.1f} (seeds)"
+
+
 def _paper(group: str | None) -> str:
     if group is None:
         return ""
@@ -94,7 +114,8 @@ def _floor() -> list[str]:
 def build() -> str:
     lines = [HEAD]
     for label, ours, cyborg, official, paper in ROWS:
-        o = _table_row(ours[6:]) if ours.startswith("table:") else _report(ours)
+        o = (_table_row(ours[6:]) if ours.startswith("table:") else _seeds(ours[6:]) if ours.startswith("seeds:")
+             else _report(ours))
         lines.append(f"| {label} | {o} | {_report(cyborg)} | {_official(official)} | {_paper(paper)} |")
     ours_cn, cy_cn = _floor()
     lines.insert(2, f"| {FLOOR} | {ours_cn} | {cy_cn} | | |")
