@@ -63,6 +63,20 @@ REFERENCE_FILE = "reference.json"  # a submission's policy/ folder naming a refe
 DEPLOY_FILE = "deploy.json"  # a submission's policy/ folder: how the run's networks act ({"search": true}: the MCTS)
 
 
+def deploys_search(policy_dir: str | Path) -> bool:
+    """Whether a submission's ``policy/`` folder acts with the search (its ``deploy.json``; none: the actor)."""
+    deploy = Path(policy_dir) / DEPLOY_FILE
+    if not deploy.exists():
+        return False
+    try:
+        search = json.loads(deploy.read_text())["search"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise ckpt.CheckpointError(f"{deploy}: expected {{\"search\": true|false}} ({e})") from e
+    if not isinstance(search, bool):
+        raise ckpt.CheckpointError(f"{deploy}: \"search\" must be true or false, not {search!r}")
+    return search
+
+
 def load_submission_act(policy_dir: str | Path):
     """``(act(obs, key), info)`` for a CC4 submission's ``policy/`` folder: a trained run's files
     (``build_submission --checkpoint``; its distilled actor, or the search over its networks when
@@ -71,15 +85,7 @@ def load_submission_act(policy_dir: str | Path):
     reference policy)."""
     ref = Path(policy_dir) / REFERENCE_FILE
     if not ref.exists():
-        deploy = Path(policy_dir) / DEPLOY_FILE
-        search = False
-        if deploy.exists():
-            try:
-                search = json.loads(deploy.read_text())["search"]
-            except (json.JSONDecodeError, KeyError, TypeError) as e:
-                raise ckpt.CheckpointError(f"{deploy}: expected {{\"search\": true|false}} ({e})") from e
-            if not isinstance(search, bool):
-                raise ckpt.CheckpointError(f"{deploy}: \"search\" must be true or false, not {search!r}")
+        search = deploys_search(policy_dir)
         act, info = load_act(policy_dir, search=search)
         return act, {**info, "search": search}
     from acdzero_jax.envs.cc4.policies import get_policy

@@ -112,12 +112,10 @@ def _technique() -> str:
     if os.path.exists(ref):
         with open(ref) as f:
             return f"Reference policy {json.load(f)['policy']!r} of acdzero-jax: a rule set on blue's view (JAX)"
-    deploy = os.path.join(POLICY_DIR, "deploy.json")
-    search = False
-    if os.path.exists(deploy):
-        with open(deploy) as f:
-            search = json.load(f).get("search") is True
-    how = "MuZero-style latent MCTS over the learned model" if search else "the distilled graph-network actor"
+    from acdzero_jax.loading import deploys_search
+
+    how = ("MuZero-style latent MCTS over the learned model" if deploys_search(POLICY_DIR)
+           else "the distilled graph-network actor")
     return f"ACDZero: {how}; PPO + search distillation + a rule-set teacher (JAX)"
 
 

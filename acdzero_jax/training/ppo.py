@@ -575,6 +575,7 @@ def loss(s: Setup, compact: bool, params, agent, mb: Batch):
     l_r = l_vk = l_pu = 0.0
     n_pu = n_pu_all = 0.0  # chain decisions k + 1 found in the minibatch / wanted
     head = jax.vmap(nets.host_head, in_axes=(None, 0, 0)) if cfg.aux.red_probe_coef else None
+    exists = host_nodes(mb.obs, agent) if cfg.aux.red_probe_coef else None  # [M, 48]: the agent's host nodes
     for k in range(K):
         latent, r_pred = jax.vmap(nets.dynamics, in_axes=(None, 0, 0, 0))(params, latent, root.keys, mb.unroll_action[k])
         _, v_pred = jax.vmap(nets.predict, in_axes=(None, 0, 0))(params, latent, root.keys)
@@ -582,10 +583,9 @@ def loss(s: Setup, compact: bool, params, agent, mb: Batch):
         l_r = l_r + (err(r_pred - mb.unroll_reward[k]) * wk_r).sum() / n
         l_vk = l_vk + (err(v_pred - mb.unroll_value[k]) * w * mb.unroll_valid[k]).sum() / n
         if cfg.aux.red_probe_unroll:  # the true red hosts at chain decision k + 1, from the unrolled latent
-            found, label = lookup_samples(mb.sample_id, mb.unroll_next[k], mb.red_label)
-            _, exists = lookup_samples(mb.sample_id, mb.unroll_next[k], host_nodes(mb.obs, agent))
+            found, nxt = lookup_samples(mb.sample_id, mb.unroll_next[k], jnp.stack([mb.red_label, exists], -1))
             wk_u = w * mb.unroll_valid[k]
-            l_k, _ = red_probe_loss(head(params, root.keys, latent), label, exists, wk_u * found)
+            l_k, _ = red_probe_loss(head(params, root.keys, latent), nxt[..., 0], nxt[..., 1], wk_u * found)
             l_pu = l_pu + l_k / K
             n_pu, n_pu_all = n_pu + (wk_u * found).sum(), n_pu_all + wk_u.sum()
     l_value = (l_v + l_vk + l_r) / (1 + K)
@@ -604,7 +604,7 @@ def loss(s: Setup, compact: bool, params, agent, mb: Batch):
         total = total + cfg.value_coef * l_truth
         info["truth_value"] = l_truth
     if cfg.aux.red_probe_coef:
-        l_probe, acc = red_probe_loss(head(params, root.keys, root.latent), mb.red_label, host_nodes(mb.obs, agent), w)
+        l_probe, acc = red_probe_loss(head(params, root.keys, root.latent), mb.red_label, exists, w)
         total = total + cfg.aux.red_probe_coef * (l_probe + l_pu)
         info.update(red_probe=l_probe, red_probe_acc=acc)
         if cfg.aux.red_probe_unroll:
